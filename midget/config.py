@@ -1,0 +1,185 @@
+"""Dataclass configs and the presets "paper", "small", "tiny".
+
+Every checkpoint and bundle stores these as plain dicts; they are rebuilt with
+`load_config(Cls, saved)`, which fails loudly (naming the field) on unknown or
+missing keys, like nanoGPT's GPTConfig and whisper's ModelDimensions.
+
+Rates are tied by construction: audio at `FeatureConfig.sample_rate` = 30720 Hz
+with hop 512 gives 60 feature frames a second, one per motion frame; the VQ-VAE
+and the music extractor downsample by 2**3 = 8, so one code covers 8 frames.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import asdict, dataclass, field
+
+from midget.errors import MidgetError
+
+FPS = 60
+SAMPLE_RATE = 30720
+HOP = 512
+assert SAMPLE_RATE // HOP == FPS and SAMPLE_RATE % HOP == 0
+CODE_FRAMES = 8  # frames per code: 3 stride-2 stages
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    """The causal music frontend (midget/audio/features.py)."""
+    sample_rate: int = SAMPLE_RATE
+    hop: int = HOP
+    win: int = 2048            # analysis window (samples at sample_rate)
+    n_mels: int = 24           # log-mel bands
+    n_mfcc: int = 20
+    onset_method: str = "specflux"
+    tempogram_seconds: float = 5.0
+    tempogram_bins: int = 32   # lags covering bpm_min..bpm_max
+    bpm_min: float = 60.0
+    bpm_max: float = 240.0
+
+    @property
+    def fps(self) -> float:
+        return self.sample_rate / self.hop
+
+
+@dataclass(frozen=True)
+class VQVAEConfig:
+    """One config for both halves (upper 45 values, lower 27 + root)."""
+    width: int = 512           # conv channels
+    depth: int = 3             # residual blocks per stage
+    dilation_growth: int = 3
+    stages: int = 3            # stride-2 stages: 2**3 = 8 frames per code
+    code_dim: int = 512
+    n_codes: int = 512
+    decay: float = 0.99        # EMA codebook decay
+    beta: float = 0.02         # commitment weight
+    dead_code_threshold: float = 1.0  # EMA cluster size below which a code is restarted
+    causal: bool = True        # left-padded decoder (and encoder): live presets
+    w_vel: float = 1.0         # reconstruction weights: positions + velocity + acceleration
+    w_acc: float = 1.0
+
+
+@dataclass(frozen=True)
+class MusicConfig:
+    """The learned music feature extractor (midget/models/music.py)."""
+    in_dim: int = 0            # frontend feature dimension, filled from FeatureConfig
+    width: int = 512
+    depth: int = 3
+    stages: int = 3
+    kernel: int = 3
+    causal: bool = True
+
+
+@dataclass(frozen=True)
+class GPTConfig:
+    """The cross-conditional GPT (midget/models/gpt.py)."""
+    n_layer_base: int = 6
+    n_layer_head: int = 6
+    n_head: int = 12
+    n_embd: int = 768
+    context: int = 30          # code steps in the attention window
+    dropout: float = 0.1
+    n_codes_up: int = 512
+    n_codes_down: int = 512
+    music_dim: int = 512       # width of the extractor's output
+    lookahead_codes: int = 0   # 0: code t sees music steps < t+0 ... (see gpt.py)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    lr: float = 3e-4
+    betas: tuple[float, float] = (0.5, 0.999)
+    batch: int = 32
+    steps: int = 10000
+    window: int = 240          # frames per training window (30 codes)
+    stride: int = 8            # frames between window starts
+    beat_align_weight: float = 1.0
+    val_every: int = 500
+    ckpt_every: int = 1000
+    seed: int = 0
+
+    def __post_init__(self):
+        object.__setattr__(self, "betas", tuple(self.betas))
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """All parts of a model; what a bundle stores."""
+    preset: str = "paper"
+    features: FeatureConfig = field(default_factory=FeatureConfig)
+    vqvae: VQVAEConfig = field(default_factory=VQVAEConfig)
+    music: MusicConfig = field(default_factory=MusicConfig)
+    gpt: GPTConfig = field(default_factory=GPTConfig)
+    vqvae_train: TrainConfig = field(default_factory=lambda: TrainConfig(lr=3e-5))
+    gpt_train: TrainConfig = field(default_factory=TrainConfig)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ModelConfig":
+        return load_config(cls, d)
+
+
+def load_config(cls, saved: dict, where: str = "config"):
+    """Rebuild a (nested) config dataclass from a saved dict; unknown or missing keys fail."""
+    if not isinstance(saved, dict):
+        raise MidgetError(f"{where}: expected a mapping for {cls.__name__}, got {type(saved).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(saved) - set(fields))
+    if unknown:
+        raise MidgetError(f"{where}: unknown field {unknown[0]!r} for {cls.__name__}")
+    kwargs = {}
+    for name, value in saved.items():
+        ftype = fields[name].type
+        sub = _CONFIG_TYPES.get(ftype if isinstance(ftype, str) else getattr(ftype, "__name__", ""))
+        kwargs[name] = load_config(sub, value, f"{where}.{name}") if sub else value
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:
+        raise MidgetError(f"{where}: {exc}") from None
+
+
+_CONFIG_TYPES = {c.__name__: c for c in (FeatureConfig, VQVAEConfig, MusicConfig, GPTConfig, TrainConfig)}
+
+
+def _paper() -> ModelConfig:
+    return ModelConfig(preset="paper")
+
+
+def _small() -> ModelConfig:
+    # Sized to run live on a 2-core CPU with headroom (one step well under 10 ms).
+    return ModelConfig(
+        preset="small",
+        vqvae=VQVAEConfig(width=128, depth=2, code_dim=128, n_codes=256),
+        music=MusicConfig(width=128, depth=2),
+        gpt=GPTConfig(n_layer_base=3, n_layer_head=3, n_head=4, n_embd=192, context=30,
+                      n_codes_up=256, n_codes_down=256, music_dim=128),
+        vqvae_train=TrainConfig(lr=3e-4, batch=32, steps=4000),
+        gpt_train=TrainConfig(lr=3e-4, batch=32, steps=4000),
+    )
+
+
+def _tiny() -> ModelConfig:
+    # For tests: trains in seconds.
+    return ModelConfig(
+        preset="tiny",
+        features=FeatureConfig(),
+        vqvae=VQVAEConfig(width=32, depth=1, code_dim=32, n_codes=32, decay=0.9),
+        music=MusicConfig(width=32, depth=1),
+        gpt=GPTConfig(n_layer_base=1, n_layer_head=1, n_head=2, n_embd=32, context=8,
+                      dropout=0.0, n_codes_up=32, n_codes_down=32, music_dim=32),
+        vqvae_train=TrainConfig(lr=1e-3, batch=8, steps=200, window=64, stride=16, val_every=100, ckpt_every=100),
+        gpt_train=TrainConfig(lr=1e-3, batch=8, steps=200, window=64, stride=16, val_every=100, ckpt_every=100),
+    )
+
+
+PRESETS = {"paper": _paper, "small": _small, "tiny": _tiny}
+
+
+def preset(name: str) -> ModelConfig:
+    """The named preset; the error lists the available names."""
+    try:
+        return PRESETS[name]()
+    except KeyError:
+        raise MidgetError(f"unknown preset {name!r}; available: {', '.join(PRESETS)}") from None

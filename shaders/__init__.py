@@ -1,0 +1,1 @@
+"""GLSL sources for app/renderer.py, shipped inside the wheel."""
