@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import warnings
 
 from midget import __version__
 from midget.errors import MidgetError
@@ -31,7 +32,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _warn(message, category, filename, lineno, file=None, line=None):
+    print(f"midget: warning: {message}", file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
+    warnings.showwarning = _warn
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

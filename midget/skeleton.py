@@ -171,7 +171,8 @@ def fk(rotations: torch.Tensor, root_translation: torch.Tensor | None = None,
 
     rotations: (..., J, 3, 3) local rotation matrices (use `axis_angle_to_matrix`
     for axis-angle). root_translation: (..., 3) world position of the root, or
-    None for the origin. offsets: (J, 3) rest offsets (default SMPL).
+    None for the origin. offsets: (J, 3) rest offsets (default SMPL), or (..., J, 3)
+    per frame (BVH joints with position channels).
     Returns joints (..., J, 3).
     """
     dtype, device = rotations.dtype, rotations.device
@@ -181,13 +182,13 @@ def fk(rotations: torch.Tensor, root_translation: torch.Tensor | None = None,
     for j, p in enumerate(parents):
         if p < 0:
             world_r.append(rotations[..., j, :, :])
-            pos = off[j].expand(*rotations.shape[:-3], 3)
+            pos = off[..., j, :].expand(*rotations.shape[:-3], 3)
             if root_translation is not None:
                 pos = pos + root_translation
             world_p.append(pos)
         else:
             world_r.append(world_r[p] @ rotations[..., j, :, :])
-            world_p.append(world_p[p] + (world_r[p] @ off[j, :, None])[..., 0])
+            world_p.append(world_p[p] + (world_r[p] @ off[..., j, :, None])[..., 0])
     return torch.stack(world_p, -2)
 
 

@@ -1,0 +1,95 @@
+"""Motion files by extension: .npz (joints + fps), .pkl (AIST++ layout), .bvh.
+
+`load_motion(path)` and `save_motion(path, motion)` are the one place the project
+reads and writes motion files; `midget convert`, generation and recording use them.
+
+- .npz: ``joints`` (T, 24, 3) float32 y-up metres, ``fps``; optional ``codes_up``,
+  ``codes_down``. Read without pickle.
+- .pkl: the AIST++ layout (``smpl_poses`` (T, 72), ``smpl_trans`` (T, 3) metres,
+  ``smpl_scaling`` [1.0], ``smpl_loss``) at 60 fps, rotations from IK. Written with
+  protocol 4 so the reference tools read it.
+- .bvh: written as the SMPL-24 skeleton from IK rotations; read as SMPL when the
+  joint names are SMPL's, otherwise retargeted by name (CMU/Daz table).
+"""
+
+from __future__ import annotations
+
+import pickle
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from midget import skeleton as sk
+from midget.data import aistpp, bvh
+from midget.errors import MidgetError
+from midget.motion import Motion, resample
+
+FORMATS = (".npz", ".pkl", ".bvh")
+
+
+def _format(path: Path) -> str:
+    ext = path.suffix.lower()
+    if ext not in FORMATS:
+        raise MidgetError(f"{path}: unknown motion format {ext or '(no extension)'!r}; use {', '.join(FORMATS)}")
+    return ext
+
+
+def load_motion(path) -> Motion:
+    path = Path(path)
+    ext = _format(path)
+    if not path.is_file():
+        raise MidgetError(f"{path}: no such file")
+    if ext == ".pkl":
+        seq = aistpp.load_motion_pkl(path)
+        return Motion(joints=seq.joints, fps=aistpp.FPS)
+    if ext == ".bvh":
+        b = bvh.read_bvh(path)
+        joints = bvh.smpl_joints(b) if bvh.is_smpl(b) else bvh.retarget_to_smpl(b, fps=None)
+        return Motion(joints=joints, fps=b.fps)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if "joints" not in z:
+                raise MidgetError(f"{path}: no 'joints' array (keys: {', '.join(z.files) or 'none'})")
+            joints = z["joints"].astype(np.float32)
+            fps = float(z["fps"]) if "fps" in z else 60.0
+            codes = {k: z[k] for k in ("codes_up", "codes_down") if k in z}
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
+        raise MidgetError(f"{path}: not a readable .npz ({exc})") from None
+    if joints.ndim not in (3, 4) or joints.shape[-2:] != (24, 3):
+        raise MidgetError(f"{path}: joints have shape {joints.shape}, expected (T, 24, 3)")
+    if not np.isfinite(joints).all():
+        raise MidgetError(f"{path}: NaN or Inf in joints")
+    return Motion(joints=joints, fps=fps, **codes)
+
+
+def save_motion(path, motion: Motion, fps: float | None = None) -> Path:
+    """Write a motion; `fps` resamples first. Returns the path."""
+    path = Path(path)
+    ext = _format(path)
+    joints = np.asarray(motion.joints, dtype=np.float32)
+    src_fps = motion.fps
+    if ext == ".pkl" and (fps or src_fps) != aistpp.FPS:
+        fps = aistpp.FPS  # the AIST++ layout is 60 fps by definition
+    if fps and fps != src_fps:
+        joints, src_fps = resample(joints, src_fps, fps), fps
+    if joints.ndim != 3:
+        raise MidgetError(f"{path}: one dancer per {ext} file (joints {joints.shape})")
+    if not path.parent.is_dir():
+        raise MidgetError(f"{path.parent}: output directory does not exist")
+    try:
+        if ext == ".npz":
+            extra = {k: getattr(motion, k) for k in ("codes_up", "codes_down") if getattr(motion, k) is not None}
+            with open(path, "wb") as f:
+                np.savez(f, joints=joints, fps=np.float64(src_fps), **extra)
+        elif ext == ".pkl":
+            poses, trans = sk.joints_to_smpl(joints.astype(np.float64))
+            data = {"smpl_poses": poses, "smpl_trans": trans, "smpl_scaling": np.array([1.0]),
+                    "smpl_loss": np.float64(0.0)}
+            with open(path, "wb") as f:
+                pickle.dump(data, f, protocol=4)
+        else:
+            bvh.write_bvh(path, bvh.joints_to_bvh(joints, src_fps))
+    except OSError as exc:
+        raise MidgetError(f"{path}: cannot write ({exc.strerror})") from None
+    return path
