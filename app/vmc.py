@@ -1,0 +1,157 @@
+"""Avatar streaming: the VMC protocol (VSeeFace, Warudo, EVMC4U, VMC4B) and plain OSC.
+
+VMC (OSC over UDP, facts.md §6): one bundle per rendered frame holding
+``/VMC/Ext/T (time)``, ``/VMC/Ext/OK (1)``, ``/VMC/Ext/Root/Pos ("root", p, q)`` and
+``/VMC/Ext/Bone/Pos (bone, p, q)`` for every mapped bone, with local bone rotations
+from the project's IK (relative to the SMPL T-pose, which is also the humanoid rest
+pose) and Unity HumanBodyBones names. Unity is left-handed y-up: positions go out as
+(x, y, -z) and quaternions as (-x, -y, z, w).
+
+Plain OSC (for TouchDesigner, Resolume and similar patches), one bundle per frame:
+- ``/midget/dancer/{k}/joints`` 72 floats: the 24 SMPL joints' x y z, metres, y-up
+- ``/midget/bpm`` float, ``/midget/beat`` int 1 on frames where a beat falls,
+  ``/midget/phase`` float in [0, 1) (beat phase)
+
+Sending never blocks: the socket is non-blocking and a send that would block or fails
+is dropped and counted (`errors`).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import socket
+
+import numpy as np
+import torch
+from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
+from pythonosc.osc_message_builder import OscMessageBuilder
+
+from midget import skeleton as sk
+from midget.errors import MidgetError
+
+DEFAULT_VMC = "127.0.0.1:39539"
+
+# SMPL joint -> Unity HumanBodyBones (the SMPL hand joints 22/23 have no humanoid bone)
+SMPL_TO_UNITY = {
+    "pelvis": "Hips", "spine1": "Spine", "spine2": "Chest", "spine3": "UpperChest",
+    "neck": "Neck", "head": "Head",
+    "left_hip": "LeftUpperLeg", "left_knee": "LeftLowerLeg", "left_ankle": "LeftFoot", "left_foot": "LeftToes",
+    "right_hip": "RightUpperLeg", "right_knee": "RightLowerLeg", "right_ankle": "RightFoot",
+    "right_foot": "RightToes",
+    "left_collar": "LeftShoulder", "left_shoulder": "LeftUpperArm", "left_elbow": "LeftLowerArm",
+    "left_wrist": "LeftHand",
+    "right_collar": "RightShoulder", "right_shoulder": "RightUpperArm", "right_elbow": "RightLowerArm",
+    "right_wrist": "RightHand",
+}
+BONES = tuple((sk.JOINT_NAMES.index(j), b) for j, b in SMPL_TO_UNITY.items() if j != "pelvis")
+
+
+def parse_address(spec: str, default_port: int) -> tuple[str, int]:
+    """`HOST:PORT` or `HOST` -> (ip, port); a clear one-line error otherwise."""
+    host, sep, port_s = spec.rpartition(":")
+    if not sep:
+        host, port_s = spec, str(default_port)
+    host = host.strip("[]")
+    try:
+        port = int(port_s)
+    except ValueError:
+        raise MidgetError(f"{spec!r}: port must be a number") from None
+    if not 0 < port < 65536:
+        raise MidgetError(f"{spec!r}: port must be 1-65535")
+    if not host:
+        raise MidgetError(f"{spec!r}: missing host")
+    try:
+        ipaddress.ip_address(host)
+        return host, port
+    except ValueError:
+        pass
+    try:
+        info = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+    except (socket.gaierror, UnicodeError):
+        raise MidgetError(f"{spec!r}: host {host!r} does not resolve") from None
+    return info[0][4][0], port
+
+
+def to_unity_position(p: np.ndarray) -> np.ndarray:
+    return np.stack([p[..., 0], p[..., 1], -p[..., 2]], -1)
+
+
+def to_unity_quat(q_wxyz: np.ndarray) -> np.ndarray:
+    """(w, x, y, z) right-handed -> Unity's (x, y, z, w) left-handed: (-x, -y, z, w)."""
+    w, x, y, z = np.moveaxis(q_wxyz, -1, 0)
+    return np.stack([-x, -y, z, w], -1)
+
+
+def pose_quaternions(joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Joints (24, 3) -> (local quaternions (24, 4) wxyz, root position (3,)) via IK."""
+    rot, root = sk.ik(torch.as_tensor(np.asarray(joints, dtype=np.float64)))
+    return sk.matrix_to_quat(rot).numpy(), root.numpy()
+
+
+def _msg(address: str, *args) -> OscMessageBuilder:
+    m = OscMessageBuilder(address=address)
+    for a in args:
+        m.add_arg(a)
+    return m.build()
+
+
+class _UdpSender:
+    def __init__(self, spec: str, default_port: int):
+        self.host, self.port = parse_address(spec, default_port)
+        family = socket.AF_INET6 if ":" in self.host else socket.AF_INET
+        self.sock = socket.socket(family, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        self.sent = 0
+        self.errors = 0
+
+    def send(self, bundle) -> None:
+        try:
+            self.sock.sendto(bundle.dgram, (self.host, self.port))
+            self.sent += 1
+        except OSError:  # would block, unreachable, ...: drop it, never stall the frame
+            self.errors += 1
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class VMCSender(_UdpSender):
+    """Sends one VMC bundle per frame for one dancer."""
+
+    def __init__(self, spec: str = DEFAULT_VMC):
+        super().__init__(spec, 39539)
+
+    def bundle(self, joints: np.ndarray, t: float):
+        quats, root = pose_quaternions(joints)
+        qu = to_unity_quat(quats)
+        b = OscBundleBuilder(IMMEDIATELY)
+        b.add_content(_msg("/VMC/Ext/T", float(t)))
+        b.add_content(_msg("/VMC/Ext/OK", 1))
+        rp = to_unity_position(root)
+        b.add_content(_msg("/VMC/Ext/Root/Pos", "root", *map(float, rp), *map(float, qu[0])))
+        for j, bone in BONES:
+            p = to_unity_position(sk.OFFSETS[j])
+            b.add_content(_msg("/VMC/Ext/Bone/Pos", bone, *map(float, p), *map(float, qu[j])))
+        return b.build()
+
+    def send_pose(self, joints: np.ndarray, t: float) -> None:
+        self.send(self.bundle(joints, t))
+
+
+class OSCSender(_UdpSender):
+    """Sends joint positions and beat information as plain OSC, all dancers in one bundle."""
+
+    def __init__(self, spec: str):
+        super().__init__(spec, 7000)
+
+    def bundle(self, dancers: list[np.ndarray], bpm: float, beat: bool, phase: float):
+        b = OscBundleBuilder(IMMEDIATELY)
+        for k, joints in enumerate(dancers):
+            b.add_content(_msg(f"/midget/dancer/{k}/joints", *map(float, np.asarray(joints).reshape(-1))))
+        b.add_content(_msg("/midget/bpm", float(bpm)))
+        b.add_content(_msg("/midget/beat", int(beat)))
+        b.add_content(_msg("/midget/phase", float(phase)))
+        return b.build()
+
+    def send_frame(self, dancers: list[np.ndarray], bpm: float, beat: bool, phase: float) -> None:
+        self.send(self.bundle(dancers, bpm, beat, phase))
