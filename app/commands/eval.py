@@ -1,0 +1,131 @@
+"""`midget eval`: FID_k, FID_g, Div_k, Div_g, BA and BC of generated dances against real
+ones, printed in the layout of the paper's Table 1 with a Ground Truth row."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from midget.errors import MidgetError
+from midget.metrics.kinetic import ENERGY_MODES
+from midget.metrics.sources import SPLIT_CHOICES
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "eval", help="score generated dances (FID_k, FID_g, Div_k, Div_g, BA, BC)",
+        description="Score generated dances against real ones as the published AIST++ numbers "
+        "were computed: features of the first 1200 frames (60 fps, y-up, joint 0 of frame 0 "
+        "at the origin), normalised with the real reference set's statistics; BA/BC over the "
+        "full length with sigma = 3 frames. With --real aistpp:PATH the reference set is every "
+        "usable sequence of the dataset and the split's sequences form the Ground Truth row; "
+        "with a directory, its files are both.")
+    p.add_argument("--generated", required=True, metavar="DIR_OR_BUNDLE",
+                   help="directory of motion files (.npz, .pkl, .bvh, .csv; matched to real "
+                   "sequences by name), or a model bundle to generate from for each song")
+    p.add_argument("--real", required=True, metavar="aistpp:PATH|DIR",
+                   help="AIST++-layout dataset, or a directory of real motion files")
+    p.add_argument("--split", default="test", choices=SPLIT_CHOICES,
+                   help="the real sequences evaluated (aistpp only; testval = test + val, "
+                   "the protocol of Bailando and MIDGET); default test")
+    p.add_argument("--json", dest="json_out", metavar="OUT", help="also write the report as JSON")
+    p.add_argument("--plot", dest="plot_dir", metavar="DIR",
+                   help="write a beat-alignment PNG per generated dance with music beats")
+    p.add_argument("--up", choices=("y", "z"), default="y",
+                   help="up axis of .npz and .csv files (AIST++ .pkl and .bvh are y-up); default y")
+    p.add_argument("--fps", type=float, default=None,
+                   help="frame rate of .csv files (required for them; other files state theirs)")
+    p.add_argument("--energy", choices=ENERGY_MODES, default="faithful",
+                   help="energy expenditure as in the reference code (faithful, comparable with "
+                   "published numbers) or with its precedence slip fixed (corrected)")
+    p.add_argument("--skip-beats", action="store_true",
+                   help="do not look up music beats (BA and BC become n/a)")
+    p.set_defaults(func=run)
+
+
+def _progress(desc: str):
+    from tqdm import tqdm
+
+    return lambda items: tqdm(items, desc=desc, unit="seq", leave=False)
+
+
+def _is_bundle(path: Path) -> bool:
+    return path.is_dir() and (path / "bundle.json").is_file()
+
+
+def generate_from_bundle(spec: str, real) -> dict:
+    """Generate a dance for the song of every sequence of the evaluated split with the
+    model bundle `spec` (a bundle directory or name); returns name -> joints (60 fps, y-up)."""
+    try:
+        from midget.bundle import load_bundle
+        from midget.generate import generate
+    except ImportError as exc:
+        what = "generating from a bundle" if Path(spec).exists() else \
+            "no such directory of motions; as a bundle name, generating"
+        raise MidgetError(f"{spec}: {what} needs midget.bundle and midget.generate ({exc})") from None
+    from midget.metrics.prepare import prepare_joints
+
+    bundle = load_bundle(spec)
+    out = {}
+    for name in _progress("generating")(real.split_names):
+        song = real.music_file(name)
+        if song is None:
+            raise MidgetError(f"{name}: no music file to generate a dance for")
+        motion = generate(bundle, song)
+        out[name] = prepare_joints(motion.joints, motion.fps, "y", f"{spec} on {song}")
+    return out
+
+
+def _generated(args, real) -> dict:
+    from midget.metrics.sources import load_motion_dir
+
+    path = Path(args.generated)
+    if _is_bundle(path) or not path.exists():
+        return generate_from_bundle(args.generated, real)
+    if not path.is_dir():
+        raise MidgetError(f"{path}: expected a directory of motion files or a model bundle")
+    return load_motion_dir(path, args.up, args.fps)
+
+
+def _plots(generated: dict, beats: dict, out_dir: Path) -> int:
+    from midget.metrics.plot import plot_beat_alignment
+
+    if not out_dir.is_dir():
+        try:
+            out_dir.mkdir(parents=True)
+        except OSError as exc:
+            raise MidgetError(f"{out_dir}: cannot create ({exc.strerror})") from None
+    for name, joints in generated.items():
+        plot_beat_alignment(joints, beats.get(name), out_dir / f"{name}.png", title=name)
+    return len(generated)
+
+
+def run(args) -> int:
+    from midget.metrics.sources import generated_beats, evaluate_against, open_real
+
+    if args.fps is not None and args.fps <= 0:
+        raise MidgetError(f"--fps must be positive, got {args.fps}")
+    real = open_real(args.real, args.split, args.up, args.fps, progress=_progress("real"))
+    generated = _generated(args, real)
+    report = evaluate_against(generated, real, energy=args.energy, with_beats=not args.skip_beats,
+                              label=f"Generated ({Path(args.generated).name})")
+    print(report.table())
+    missing = report.settings["without_music"]
+    split = args.split if args.real.startswith("aistpp:") else "every file"
+    print(f"reference: {report.n_reference} real sequences from {args.real}; ground truth: "
+          f"{report.settings['split_size']} ({split}); generated: {len(generated)}; "
+          f"energy: {args.energy}")
+    if missing:
+        print(f"no music beats for {len(missing)} generated: {', '.join(missing[:5])}"
+              + (" ..." if len(missing) > 5 else ""))
+    if args.json_out:
+        out = Path(args.json_out)
+        try:
+            out.write_text(report.dumps() + "\n")
+        except OSError as exc:
+            raise MidgetError(f"{out}: cannot write ({exc.strerror})") from None
+        print(f"wrote {out}")
+    if args.plot_dir:
+        beats = generated_beats(generated, real)[0] if not args.skip_beats else {}
+        n = _plots(generated, beats, Path(args.plot_dir))
+        print(f"wrote {n} beat-alignment figures to {args.plot_dir}")
+    return 0

@@ -1,0 +1,228 @@
+"""`evaluate`: the literature's table (FID_k, FID_g, Div_k, Div_g, BA, BC) for a set of
+dances against a real reference set, computed as the published numbers were (facts.md §4).
+
+- Features: each sequence is cut to its first 1200 frames, then the position of joint 0
+  at frame 0 is subtracted from every frame (once); kinetic (72) and geometric (32)
+  features are taken from that.
+- Scores: both feature sets are normalised with the reference set's mean and std; FID
+  against the reference set; diversity within the evaluated set.
+- BA / BC use the full length of each sequence and the music beats of its song; the set
+  value is the mean over sequences with a defined score.
+
+A "Ground Truth" row (the real dances of the evaluated split, scored the same way against
+the same reference) gives the numbers a model is read against.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from midget.metrics import beats as bt
+from midget.metrics import fid as fd
+from midget.metrics.geometric import geometric_features
+from midget.metrics.kinetic import kinetic_features
+from midget.metrics.prepare import prepare_joints
+
+CUT_FRAMES = 1200
+COLUMNS = (("fid_k", "FID_k"), ("fid_g", "FID_g"), ("div_k", "Div_k"), ("div_g", "Div_g"),
+           ("ba", "BA"), ("bc", "BC"))
+
+
+def motion_features(joints: np.ndarray, energy: str = "faithful") -> tuple[np.ndarray, np.ndarray]:
+    """(kinetic (72,), geometric (32,)) of joints (T, 24, 3), y-up, 60 fps, as evaluated:
+    first 1200 frames, joint 0 of frame 0 moved to the origin."""
+    j = np.asarray(joints, dtype=np.float64)[:CUT_FRAMES]
+    j = j - j[0:1, 0:1, :]
+    return kinetic_features(j, energy=energy), geometric_features(j)
+
+
+@dataclass
+class Scores:
+    """One row of the table; None where a score is undefined (see notes)."""
+    n: int
+    fid_k: float | None = None
+    fid_g: float | None = None
+    div_k: float | None = None
+    div_g: float | None = None
+    ba: float | None = None
+    bc: float | None = None
+    n_beat_scored: int = 0
+    extra: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
+
+
+@dataclass
+class EvalReport:
+    rows: dict                       # label -> Scores, "Ground Truth" first when present
+    per_sequence: list               # dicts: row, name, frames, ba, bc, beat counts
+    n_reference: int
+    settings: dict
+
+    def table(self) -> str:
+        return format_table(self.rows)
+
+    def to_json(self) -> dict:
+        return _finite({"rows": {k: asdict(v) for k, v in self.rows.items()},
+                        "per_sequence": self.per_sequence, "n_reference": self.n_reference,
+                        "settings": self.settings})
+
+    def dumps(self) -> str:
+        return json.dumps(self.to_json(), indent=2)
+
+
+def _finite(obj):
+    """JSON-safe copy: NaN/Inf floats -> None, numpy scalars -> Python numbers."""
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def _named(items, prefix: str) -> dict:
+    if isinstance(items, dict):
+        return dict(items)
+    return {f"{prefix}{i:03d}": v for i, v in enumerate(items)}
+
+
+def _as_frames(beats) -> np.ndarray | None:
+    """Music beats as frame indices: bool flags (T,) or frame numbers; None stays None."""
+    if beats is None:
+        return None
+    arr = np.asarray(beats)
+    if arr.dtype == bool:
+        return bt.beat_frames_from_flags(arr)
+    return bt.beat_frames(arr, "frames")
+
+
+def _fid_or_note(real: np.ndarray, gen: np.ndarray, kind: str, scores: Scores) -> float | None:
+    """FID of gen against real (both normalised), or None with a note when it is not
+    meaningful (too few samples, features constant over the real set)."""
+    label = f"FID_{kind}"
+    if len(real) < 2 or len(gen) < 2:
+        scores.notes.append(f"{label} n/a: needs at least 2 sequences in each set")
+        return None
+    real_n, gen_n = fd.normalize(real, gen)
+    bad = fd.constant_features(real, gen)
+    if bad:
+        keep = np.setdiff1d(np.arange(real.shape[1]), bad)
+        scores.notes.append(
+            f"{label} n/a: feature(s) {', '.join(map(str, bad))} are constant over the reference "
+            f"set but vary here, so their normalised values are ~1e10; "
+            f"{label} over the other {len(keep)} features is in extra")
+        scores.extra[f"fid_{kind}_without_constant"] = fd.fid(gen_n[:, keep], real_n[:, keep])
+        return None
+    return fd.fid(gen_n, real_n)
+
+
+def score_set(feats_k: np.ndarray, feats_g: np.ndarray, real_k: np.ndarray,
+              real_g: np.ndarray, ba: list, bc: list) -> Scores:
+    """One table row from the set's features, the reference features and per-sequence BA/BC."""
+    s = Scores(n=len(feats_k))
+    s.fid_k = _fid_or_note(real_k, feats_k, "k", s)
+    s.fid_g = _fid_or_note(real_g, feats_g, "g", s)
+    if len(feats_k) >= 2:
+        s.div_k = fd.diversity(fd.normalize(real_k, feats_k)[1])
+        s.div_g = fd.diversity(fd.normalize(real_g, feats_g)[1])
+    else:
+        s.notes.append("Div n/a: needs at least 2 sequences")
+    ba_ok = [v for v in ba if v is not None and math.isfinite(v)]
+    bc_ok = [v for v in bc if v is not None and math.isfinite(v)]
+    s.n_beat_scored = len(ba_ok)
+    s.ba = float(np.mean(ba_ok)) if ba_ok else None
+    s.bc = float(np.mean(bc_ok)) if bc_ok else None
+    if len(ba_ok) < len(ba):
+        s.notes.append(f"BA over {len(ba_ok)} of {len(ba)} sequences (the others have no music beats)")
+    return s
+
+
+def _beat_scores(joints: np.ndarray, music: np.ndarray | None) -> dict:
+    motion = bt.motion_beats(joints)
+    out = {"frames": int(len(joints)), "motion_beats": int(len(motion)),
+           "music_beats": None, "ba": None, "bc": None}
+    if music is not None:
+        music = bt.clip_to_motion(music, len(joints))
+        out.update(music_beats=int(len(music)), ba=bt.beat_align_score(music, motion),
+                   bc=bt.beat_consistency(music, motion))
+    return out
+
+
+def _score_row(label: str, motions: dict, beats: dict, real_k, real_g, energy, per_seq) -> Scores:
+    feats = [motion_features(j, energy) for j in motions.values()]
+    fk = np.stack([f[0] for f in feats])                       # (N, 72)
+    fg = np.stack([f[1] for f in feats])                       # (N, 32)
+    ba, bc = [], []
+    for name, joints in motions.items():
+        r = _beat_scores(joints, _as_frames(beats.get(name)))
+        per_seq.append({"row": label, "name": name, **r})
+        ba.append(r["ba"])
+        bc.append(r["bc"])
+    return score_set(fk, fg, real_k, real_g, ba, bc)
+
+
+def evaluate(generated, real, music_beats=None, ground_truth=None, ground_truth_beats=None,
+             energy: str = "faithful", fps: float = 60, up: str = "y",
+             label: str = "Generated") -> EvalReport:
+    """Score `generated` dances against the `real` reference set.
+
+    generated, real, ground_truth: lists of joints (T, 24, 3) or dicts name -> joints, at
+    `fps` with up axis `up` (converted to the 60 fps y-up convention first).
+    music_beats / ground_truth_beats: per sequence (list aligned with the motions, or dict
+    by name) beat frame numbers at 60 fps or per-frame bool flags; None (or a missing
+    entry) leaves BA/BC of that sequence undefined. Beat times in seconds go through
+    `midget.metrics.beats.beat_frames` first.
+    energy: "faithful" (reference energy expenditure, comparable with published numbers)
+    or "corrected".
+    """
+    def prep(items, prefix):
+        return {n: prepare_joints(j, fps, up, n) for n, j in _named(items, prefix).items()}
+
+    gen = prep(generated, "generated_")
+    ref = prep(real, "real_")
+    if not gen:
+        raise ValueError("no generated sequences to evaluate")
+    if not ref:
+        raise ValueError("no real sequences to compare with")
+    ref_feats = [motion_features(j, energy) for j in ref.values()]
+    real_k = np.stack([f[0] for f in ref_feats])               # (R, 72)
+    real_g = np.stack([f[1] for f in ref_feats])               # (R, 32)
+    rows, per_seq = {}, []
+    if ground_truth is not None:
+        gt = prep(ground_truth, "ground_truth_")
+        gt_beats = _named(ground_truth_beats, "ground_truth_") if ground_truth_beats is not None else {}
+        rows["Ground Truth"] = _score_row("Ground Truth", gt, gt_beats, real_k, real_g, energy, per_seq)
+    gen_beats = _named(music_beats, "generated_") if music_beats is not None else {}
+    rows[label] = _score_row(label, gen, gen_beats, real_k, real_g, energy, per_seq)
+    settings = {"energy": energy, "cut_frames": CUT_FRAMES, "fps": 60, "up": "y",
+                "input_fps": fps, "input_up": up, "speed_sigma": bt.SPEED_SIGMA,
+                "beat_sigma": bt.BEAT_SIGMA}
+    return EvalReport(rows=rows, per_sequence=per_seq, n_reference=len(ref), settings=settings)
+
+
+def _cell(value, digits: int) -> str:
+    if value is None:
+        return "n/a"
+    text = f"{value:.{digits}f}"
+    return text[1:] if text.startswith("-") and float(text) == 0.0 else text
+
+
+def format_table(rows: dict) -> str:
+    """The rows in the layout of the paper's Table 1, with footnotes for undefined cells."""
+    width = max(12, *(len(k) for k in rows)) + 2
+    head = "Method".ljust(width) + "".join(f"{h:>9}" for _, h in COLUMNS)
+    lines = [head, "-" * len(head)]
+    for label, s in rows.items():
+        cells = [_cell(getattr(s, key), 4 if key in ("ba", "bc") else 2) for key, _ in COLUMNS]
+        lines.append(label.ljust(width) + "".join(f"{c:>9}" for c in cells))
+    for label, s in rows.items():
+        for note in s.notes:
+            lines.append(f"  {label}: {note}")
+    return "\n".join(lines)
