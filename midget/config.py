@@ -30,12 +30,17 @@ class FeatureConfig:
     hop: int = HOP
     win: int = 2048            # analysis window (samples at sample_rate)
     n_mels: int = 24           # log-mel bands
+    mel_fmin: float = 30.0     # Hz, edges of the log-mel filterbank
+    mel_fmax: float = 15000.0
     n_mfcc: int = 20
-    onset_method: str = "specflux"
+    onset_method: str = "specflux"  # aubio.onset descriptor
+    tempo_method: str = "default"   # aubio.tempo onset descriptor
     tempogram_seconds: float = 5.0
     tempogram_bins: int = 32   # lags covering bpm_min..bpm_max
     bpm_min: float = 60.0
     bpm_max: float = 240.0
+    silence_db: float = -70.0  # frame RMS (dBFS) below which a frame counts as silent
+    beat_hold_s: float = 2.0   # beat flags stop this long after the last non-silent frame
 
     @property
     def fps(self) -> float:
@@ -57,17 +62,23 @@ class VQVAEConfig:
     causal: bool = True        # left-padded decoder (and encoder): live presets
     w_vel: float = 1.0         # reconstruction weights: positions + velocity + acceleration
     w_acc: float = 1.0
+    rec_loss: str = "l1"       # "l1" (the reference code) or "l2" (the paper's notation)
+    codebook_init: str = "kmeans++"  # seeding from the first batch: "kmeans++" or "random"
 
 
 @dataclass(frozen=True)
 class MusicConfig:
-    """The learned music feature extractor (midget/models/music.py)."""
+    """The learned music feature extractor (midget/models/music.py).
+
+    Its output has `width` channels, so `GPTConfig.music_dim` equals `width`.
+    """
     in_dim: int = 0            # frontend feature dimension, filled from FeatureConfig
-    width: int = 512
-    depth: int = 3
-    stages: int = 3
+    width: int = 512           # conv channels and output width
+    depth: int = 3             # residual blocks after each stride-2 stage
+    dilation_growth: int = 3   # dilations 1, 3, 9, ... inside a residual stack
+    stages: int = 3            # stride-2 stages: 2**3 = 8 frames per code step
     kernel: int = 3
-    causal: bool = True
+    causal: bool = True        # left-padded convolutions: live presets
 
 
 @dataclass(frozen=True)
@@ -81,8 +92,9 @@ class GPTConfig:
     dropout: float = 0.1
     n_codes_up: int = 512
     n_codes_down: int = 512
-    music_dim: int = 512       # width of the extractor's output
-    lookahead_codes: int = 0   # 0: code t sees music steps < t+0 ... (see gpt.py)
+    music_dim: int = 512       # width of the extractor's output (MusicConfig.width)
+    lookahead_codes: int = 0   # music token of step t is chunk t-1+lookahead (see gpt.py)
+    rope_base: float = 10000.0  # rotary position frequencies over the code-step index
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,65 @@
+"""`midget bench TARGET`: performance benchmarks, printed (never asserted in tests).
+
+Each target is one entry of `TARGETS`: a name, a one-line description and a
+function (args) -> int that runs the measurement and prints it. `all` runs
+every target in order.
+"""
+
+from __future__ import annotations
+
+import json
+
+
+def _frontend(args) -> int:
+    from midget.audio.bench import frontend_benchmark
+
+    print(f"music frontend: {args.seconds:g} s of clicks at 120 BPM over tones, "
+          "streamed in 10 ms blocks")
+    for sr in (44100, 48000):
+        r = frontend_benchmark(seconds=args.seconds, sr=sr)
+        b = r["beat"]
+        if args.json:
+            print(json.dumps(r))
+            continue
+        print(f"  input {sr} Hz -> 30720 Hz, D = {r['dim']}, {r['frames']} frames")
+        print(f"    cost: {r['cpu_s_per_audio_s'] * 1000:.1f} ms CPU per second of audio = "
+              f"{r['core_percent']:.2f}% of one core (target < 3%); "
+              f"wall {r['wall_core_percent']:.2f}%")
+        print(f"    push(): p50 {r['push_p50_us']:.0f} us, p99 {r['push_p99_us']:.0f} us, "
+              f"max {r['push_max_us']:.0f} us (wall)")
+        print(f"    tempo at the end {r['bpm_end']:.2f} BPM (true {r['bpm_true']:g}); "
+              f"tracker locked after {b['lock_s']:.2f} s")
+        print(f"    beat flags: recall {b['recall']:.1%}, precision {b['precision']:.1%} (+-2 frames); "
+              f"mean delay {b['mean_delay_ms']:+.1f} ms (flag frame - beat frame, negative = early)")
+        print(f"    live latency: beat flag available {r['beat_live_latency_ms']:+.1f} ms after the beat; "
+              f"a frame is returned {r['frame_latency_ms']:.1f} ms after its last sample arrives "
+              "(resampler + block size; the audio device buffer comes on top)")
+    return 0
+
+
+# name -> (description, function(args) -> int)
+TARGETS = {
+    "frontend": ("causal music frontend: cost per second of audio, beat flag latency", _frontend),
+}
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "bench", help="run performance benchmarks and print the numbers",
+        description="Benchmarks: " + "; ".join(f"{k}: {v[0]}" for k, v in TARGETS.items()) +
+        "; all: every target.")
+    p.add_argument("target", choices=[*TARGETS, "all"], help="what to measure")
+    p.add_argument("--seconds", type=float, default=60.0, help="audio length for the frontend target")
+    p.add_argument("--json", action="store_true", help="print raw results as JSON lines")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    if args.seconds <= 0:
+        from midget.errors import MidgetError
+        raise MidgetError(f"--seconds must be positive, got {args.seconds}")
+    names = list(TARGETS) if args.target == "all" else [args.target]
+    rc = 0
+    for name in names:
+        rc = max(rc, int(TARGETS[name][1](args) or 0))
+    return rc
