@@ -37,9 +37,18 @@ def _frontend(args) -> int:
     return 0
 
 
+def _render(args) -> int:
+    from app.renderer import bench_render
+
+    print("renderer: headless EGL, 1280x720, a demo dance with HUD")
+    bench_render(seconds=min(args.seconds, 5.0))
+    return 0
+
+
 # name -> (description, function(args) -> int)
 TARGETS = {
     "frontend": ("causal music frontend: cost per second of audio, beat flag latency", _frontend),
+    "render": ("preview frames per second at 1280x720, 1 and 4 dancers, headless", _render),
 }
 
 

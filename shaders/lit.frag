@@ -1,0 +1,25 @@
+#version 330 core
+// Simple lighting for the dancer: ambient + hemisphere + one directional light,
+// a small specular highlight and a rim term that keeps silhouettes readable on
+// dark backgrounds.
+
+in vec3 v_normal;
+in vec3 v_view_pos;
+in vec3 v_color;
+
+uniform vec3 u_light_dir;  // view space, unit, pointing towards the light
+uniform vec3 u_up;         // view space, unit, world up
+
+out vec4 f_color;
+
+void main() {
+    vec3 n = normalize(v_normal);
+    vec3 v = normalize(-v_view_pos);
+    float diffuse = max(dot(n, u_light_dir), 0.0);
+    float hemi = 0.5 + 0.5 * dot(n, u_up);
+    vec3 h = normalize(u_light_dir + v);
+    float spec = pow(max(dot(n, h), 0.0), 32.0);
+    float rim = pow(1.0 - max(dot(n, v), 0.0), 3.0);
+    vec3 color = v_color * (0.22 + 0.18 * hemi + 0.6 * diffuse + 0.25 * rim) + vec3(0.1 * spec);
+    f_color = vec4(min(color, vec3(1.0)), 1.0);
+}
