@@ -283,7 +283,7 @@ def open_source(spec: str, playback: bool = True, samplerate: int | None = None,
         return MicSource(spec[4:] or None, samplerate, blocksize, latency)
     if spec == "synthetic" or spec.startswith("synthetic:"):
         from midget.data.synthetic import render_song
-        audio, sr = render_song(style=spec[10:] or None, seconds=600.0, seed=0)
+        audio, sr = render_song(style=spec[10:] or None, seconds=120.0, seed=0)
         return ArraySource(audio, sr, playback=playback, blocksize=blocksize, loop=True)
     path = Path(spec)
     from midget.audio.io import load_audio
