@@ -181,7 +181,7 @@ def _tiny() -> ModelConfig:
         music=MusicConfig(width=32, depth=1),
         gpt=GPTConfig(n_layer_base=1, n_layer_head=1, n_head=2, n_embd=32, context=8,
                       dropout=0.0, n_codes_up=32, n_codes_down=32, music_dim=32),
-        vqvae_train=TrainConfig(lr=1e-3, batch=8, steps=200, window=64, stride=16, val_every=100, ckpt_every=100),
+        vqvae_train=TrainConfig(lr=1e-3, batch=32, steps=200, window=64, stride=16, val_every=100, ckpt_every=100),
         gpt_train=TrainConfig(lr=1e-3, batch=8, steps=200, window=64, stride=16, val_every=100, ckpt_every=100),
     )
 

@@ -1,0 +1,299 @@
+"""The cross-conditional GPT: music and the previous code pair -> the next upper and lower codes.
+
+Tokens. Code step t (one 8-frame chunk, 133 ms) contributes three tokens, in this order:
+
+    m_t = music token: the extractor's output for chunk t - 1 + lookahead_codes
+    u_t = the upper-body code of chunk t - 1 (the previous step's code)
+    l_t = the lower-body code of chunk t - 1
+
+and the outputs at u_t and l_t are the logits of the upper and lower codes of chunk t. So
+the model predicts chunk t from the codes up to chunk t - 1 and the music up to chunk
+t - 1 + lookahead_codes, never from anything of chunk t's own codes. `lookahead_codes = 1`
+is the paper (Bailando and MIDGET condition code t on its own chunk's music, so a chunk can
+only be generated once its audio has been heard); `lookahead_codes = 0` is the live
+default: code t is known when chunk t - 1 has been heard, so chunk t can be shown while its
+audio plays. Step 0 has no previous codes: it takes a seed pair (the paper seeds with one
+real code pair) or the learned START token (index n_codes of each embedding table).
+`teacher_forcing` builds these inputs and targets from chunk-aligned music and codes.
+
+Mask. The sequence is interleaved [m_0 u_0 l_0 m_1 u_1 l_1 ...]; a token at step t sees
+every token of the three streams at steps t - W < s <= t (W = `context`), itself and its
+own step's other two tokens included: the paper's cross-conditional causal attention, so
+the upper head at step t sees the lower stream up to step t and vice versa. The window
+bound W is part of the model: training uses the same banded mask, and generation with the
+KV cache computes exactly this model however long it runs.
+
+Positions. Rotary embeddings (RoPE) over the code-step index, the same phase for the three
+tokens of a step (the stream is told apart by the embeddings themselves). Attention scores
+then depend only on step differences, which inside a window are 0 .. W-1, so:
+  - the cache can re-base positions every step: the newest step always takes phase W-1 and
+    a cached step of age a takes W-1-a. Phases are bounded by W however long a session runs
+    (no absolute position ever grows), and the scores equal those of the full-sequence
+    forward with absolute positions, up to float rounding;
+  - a model trained on sequences of any length >= W has seen every relative offset it will
+    meet in generation (learned absolute positions, as in Bailando, would be out of
+    distribution as soon as the window slides).
+The cache keeps keys unrotated and applies each step's phases (a table indexed by the ring
+slot) to the whole window: one elementwise product per layer, the same cost every step.
+
+KV cache. Per layer a preallocated ring buffer (B, heads, 3W, head_dim) for keys, their
+rotated halves and values; step n writes its three tokens into slot n mod W, evicting step
+n - W. Nothing grows: memory and cost per step are constant for a session of any length.
+What a sliding-window KV cache computes is the banded model above over the whole history
+(`forward` on all steps so far), which is what the tests compare it to. It equals a
+recompute over only the last W steps (Bailando's sampler) until the window first slides,
+and for a one-layer model always; with more layers the recompute differs, because it
+drops what the older tokens of the window had seen before the window began.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from midget.config import GPTConfig
+from midget.errors import MidgetError
+
+
+def rope_tables(positions: torch.Tensor, head_dim: int, base: float):
+    """cos, sin (N, head_dim) for rotary phases at `positions` (N,), halves paired as in GPT-NeoX."""
+    inv = base ** (-torch.arange(0, head_dim, 2, dtype=torch.float64) / head_dim)  # (hd/2,)
+    ang = positions.to(torch.float64)[:, None] * inv[None, :]                      # (N, hd/2)
+    ang = torch.cat([ang, ang], dim=1)                                             # (N, hd)
+    return ang.cos().float(), ang.sin().float()
+
+
+def rotate_half(x: torch.Tensor) -> torch.Tensor:
+    a, b = x.chunk(2, dim=-1)
+    return torch.cat([-b, a], dim=-1)
+
+
+def rope(x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
+    """Rotate x (..., N, hd) by phases cos/sin (N, hd)."""
+    return x * cos + rotate_half(x) * sin
+
+
+@dataclass
+class KVCache:
+    """Ring buffers of the last W steps (3W tokens) for every layer; see the module docstring."""
+    k: list[torch.Tensor]     # per layer (B, H, 3W, hd): keys before rotation
+    kr: list[torch.Tensor]    # per layer (B, H, 3W, hd): rotate_half of those keys
+    v: list[torch.Tensor]     # per layer (B, H, 3W, hd)
+    n: int = 0                # steps appended so far
+
+    @property
+    def batch(self) -> int:
+        return self.k[0].shape[0] if self.k else 0
+
+
+class Attention(nn.Module):
+    def __init__(self, cfg: GPTConfig):
+        super().__init__()
+        self.n_head, self.head_dim = cfg.n_head, cfg.n_embd // cfg.n_head
+        self.qkv = nn.Linear(cfg.n_embd, 3 * cfg.n_embd)
+        self.proj = nn.Linear(cfg.n_embd, cfg.n_embd)
+        self.dropout = cfg.dropout
+
+    def _split(self, x: torch.Tensor):
+        B, N, _ = x.shape
+        qkv = self.qkv(x).view(B, N, 3, self.n_head, self.head_dim)  # (B, N, 3, H, hd)
+        return qkv.permute(2, 0, 3, 1, 4).unbind(0)                   # 3 x (B, H, N, hd)
+
+    def _merge(self, y: torch.Tensor) -> torch.Tensor:
+        B, H, N, hd = y.shape
+        return self.proj(y.transpose(1, 2).reshape(B, N, H * hd))     # (B, N, C)
+
+    def forward(self, x, cos, sin, mask):
+        """x (B, N, C); cos/sin (N, hd); mask (N, N) bool, True = may attend."""
+        q, k, v = self._split(x)
+        q, k = rope(q, cos, sin), rope(k, cos, sin)
+        drop = self.dropout if self.training else 0.0
+        return self._merge(F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=drop))
+
+    def step(self, x, cache: KVCache, layer: int, slot: int, ph, mask):
+        """x (B, 3, C): the new step's tokens; ph = (cos_q, sin_q, cos_k, sin_k) of this step."""
+        q, k, v = self._split(x)                                      # (B, H, 3, hd)
+        sl = slice(3 * slot, 3 * slot + 3)
+        cache.k[layer][:, :, sl] = k
+        cache.kr[layer][:, :, sl] = rotate_half(k)
+        cache.v[layer][:, :, sl] = v
+        cos_q, sin_q, cos_k, sin_k = ph
+        keys = torch.addcmul(cache.k[layer] * cos_k, cache.kr[layer], sin_k)  # (B, H, 3W, hd)
+        y = F.scaled_dot_product_attention(rope(q, cos_q, sin_q), keys, cache.v[layer],
+                                           attn_mask=mask)            # (B, H, 3, hd)
+        return self._merge(y)
+
+
+class Block(nn.Module):
+    """Pre-LayerNorm transformer block: attention then a 4x GELU MLP, both residual."""
+
+    def __init__(self, cfg: GPTConfig):
+        super().__init__()
+        self.ln1, self.ln2 = nn.LayerNorm(cfg.n_embd), nn.LayerNorm(cfg.n_embd)
+        self.attn = Attention(cfg)
+        self.mlp = nn.Sequential(nn.Linear(cfg.n_embd, 4 * cfg.n_embd), nn.GELU(),
+                                 nn.Linear(4 * cfg.n_embd, cfg.n_embd))
+        self.drop = nn.Dropout(cfg.dropout)
+
+    def forward(self, x, cos, sin, mask):
+        x = x + self.drop(self.attn(self.ln1(x), cos, sin, mask))
+        return x + self.drop(self.mlp(self.ln2(x)))
+
+    def step(self, x, cache, layer, slot, ph, mask):
+        x = x + self.attn.step(self.ln1(x), cache, layer, slot, ph, mask)
+        return x + self.mlp(self.ln2(x))
+
+
+class CrossCondGPT(nn.Module):
+    """Music tokens + previous code pairs -> logits of the upper and lower codes (module docstring)."""
+
+    def __init__(self, cfg: GPTConfig):
+        super().__init__()
+        _check_config(cfg)
+        self.cfg = cfg
+        C, W = cfg.n_embd, cfg.context
+        self.head_dim = C // cfg.n_head
+        self.start_up, self.start_down = cfg.n_codes_up, cfg.n_codes_down  # START token ids
+        self.music_proj = nn.Linear(cfg.music_dim, C)
+        self.tok_up = nn.Embedding(cfg.n_codes_up + 1, C)
+        self.tok_down = nn.Embedding(cfg.n_codes_down + 1, C)
+        self.drop = nn.Dropout(cfg.dropout)
+        # "base" then "head" blocks, as in Bailando's CrossCondGPT2; they run in sequence.
+        self.base = nn.ModuleList(Block(cfg) for _ in range(cfg.n_layer_base))
+        self.head = nn.ModuleList(Block(cfg) for _ in range(cfg.n_layer_head))
+        self.ln_f = nn.LayerNorm(C)
+        self.head_up = nn.Linear(C, cfg.n_codes_up, bias=False)
+        self.head_down = nn.Linear(C, cfg.n_codes_down, bias=False)
+        self._init_weights()
+        # Per ring slot s (the slot of the newest step), the phase of every cached token:
+        # slot k holds the step of age (s - k) mod W, at position W-1-age.
+        slots = torch.arange(W)
+        age = (slots[:, None] - slots[None, :]) % W                    # (W slots, W cached)
+        cos, sin = rope_tables(torch.arange(W), self.head_dim, cfg.rope_base)  # (W, hd)
+        pos = (W - 1 - age).repeat_interleave(3, dim=1)                # (W, 3W)
+        self.register_buffer("ring_cos", cos[pos], persistent=False)   # (W, 3W, hd)
+        self.register_buffer("ring_sin", sin[pos], persistent=False)
+        self.register_buffer("new_cos", cos[W - 1].expand(3, -1).clone(), persistent=False)
+        self.register_buffer("new_sin", sin[W - 1].expand(3, -1).clone(), persistent=False)
+
+    def _init_weights(self) -> None:
+        n_layer = self.cfg.n_layer_base + self.cfg.n_layer_head
+        for name, p in self.named_parameters():
+            if p.dim() >= 2:
+                # GPT-2: residual output projections scaled by depth.
+                last = name.endswith(("attn.proj.weight", "mlp.2.weight"))
+                nn.init.normal_(p, 0.0, 0.02 / math.sqrt(2 * n_layer) if last else 0.02)
+            elif name.endswith("bias") and "ln" not in name:
+                nn.init.zeros_(p)
+
+    @property
+    def blocks(self) -> list[Block]:
+        return [*self.base, *self.head]
+
+    @property
+    def lookahead(self) -> int:
+        return self.cfg.lookahead_codes
+
+    # --- training ---------------------------------------------------------------------
+
+    def teacher_forcing(self, music: torch.Tensor, up: torch.Tensor, down: torch.Tensor,
+                        start: bool = False):
+        """Inputs and targets for chunks 1..N-1 of chunk-aligned music (B, N, M) and codes (B, N).
+
+        Target chunk j takes music of chunk j - 1 + lookahead and the codes of chunk j - 1.
+        Returns (music_in (B, N-1, M), up_in, down_in, up_target, down_target), each (B, N-1).
+        `start=True` replaces step 0's previous codes with START, teaching the model to
+        begin without a seed.
+        """
+        N, la = up.shape[1], self.lookahead
+        music_in = music[:, la:N - 1 + la]                             # (B, N-1, M)
+        up_in, down_in = up[:, :-1].clone(), down[:, :-1].clone()      # (B, N-1)
+        if start:
+            up_in[:, 0], down_in[:, 0] = self.start_up, self.start_down
+        return music_in, up_in, down_in, up[:, 1:], down[:, 1:]
+
+    def _embed(self, music, up, down) -> torch.Tensor:
+        tokens = torch.stack([self.music_proj(music), self.tok_up(up), self.tok_down(down)],
+                             dim=2)                                    # (B, T, 3, C)
+        return tokens.flatten(1, 2)                                    # (B, 3T, C)
+
+    def _logits(self, h: torch.Tensor):
+        """h (B, T, 3, C) -> logits at the upper and lower tokens."""
+        h = self.ln_f(h[:, :, 1:])                                     # (B, T, 2, C)
+        return self.head_up(h[:, :, 0]), self.head_down(h[:, :, 1])    # (B, T, K)
+
+    def forward(self, music: torch.Tensor, up: torch.Tensor, down: torch.Tensor):
+        """Teacher-forced logits. music (B, T, M): step t's music token; up, down (B, T): the
+        codes of the previous step (START allowed). Returns (B, T, K_up), (B, T, K_down) for
+        the codes of step t. T may exceed `context`: the banded mask keeps every window W.
+        """
+        self._check_inputs(music, up, down)
+        B, T, _ = music.shape
+        x = self.drop(self._embed(music, up, down))                    # (B, 3T, C)
+        step = torch.arange(3 * T, device=x.device) // 3               # (3T,) code step of each token
+        # token i sees token j iff step(j) <= step(i) and step(i) - step(j) < W (all three streams)
+        mask = (step[None, :] <= step[:, None]) & (step[:, None] - step[None, :] < self.cfg.context)
+        cos, sin = rope_tables(torch.arange(T), self.head_dim, self.cfg.rope_base)
+        cos, sin = (t.to(x).repeat_interleave(3, dim=0) for t in (cos, sin))  # (3T, hd)
+        for block in self.blocks:
+            x = block(x, cos, sin, mask)
+        return self._logits(x.view(B, T, 3, -1))
+
+    def _check_inputs(self, music, up, down) -> None:
+        if music.ndim != 3 or music.shape[2] != self.cfg.music_dim:
+            raise MidgetError(f"gpt input: music must be (batch, steps, {self.cfg.music_dim}), "
+                              f"got {tuple(music.shape)}")
+        if up.shape != music.shape[:2] or down.shape != music.shape[:2]:
+            raise MidgetError(f"gpt input: codes {tuple(up.shape)}/{tuple(down.shape)} do not "
+                              f"match music steps {tuple(music.shape[:2])}")
+        for name, codes, k in (("upper", up, self.start_up), ("lower", down, self.start_down)):
+            if codes.numel() and (int(codes.min()) < 0 or int(codes.max()) > k):
+                raise MidgetError(f"gpt input: {name} codes must lie in 0..{k} ({k} = START)")
+
+    # --- generation -------------------------------------------------------------------
+
+    @torch.inference_mode()
+    def init_cache(self, batch: int) -> KVCache:
+        """An empty cache for `batch` sessions; its buffers never grow."""
+        p = self.ln_f.weight
+        shape = (batch, self.cfg.n_head, 3 * self.cfg.context, self.head_dim)
+        new = lambda: [p.new_zeros(shape) for _ in self.blocks]         # noqa: E731
+        return KVCache(k=new(), kr=new(), v=new())
+
+    @torch.inference_mode()
+    def step(self, cache: KVCache, music_t: torch.Tensor, up_prev: torch.Tensor,
+             down_prev: torch.Tensor):
+        """Append one step (music_t (B, M), up_prev, down_prev (B,)) and return the logits
+        (B, K_up), (B, K_down) of its codes. Runs as in eval mode (no dropout)."""
+        W = self.cfg.context
+        slot = cache.n % W
+        x = self._embed(music_t[:, None], up_prev[:, None], down_prev[:, None])  # (B, 3, C)
+        ph = (self.new_cos, self.new_sin, self.ring_cos[slot], self.ring_sin[slot])
+        # Before the ring is full only slots 0..slot hold steps (the ring fills in order).
+        mask = None if cache.n >= W - 1 else (torch.arange(3 * W, device=x.device) // 3 <= slot)[None]
+        for i, block in enumerate(self.blocks):
+            x = block.step(x, cache, i, slot, ph, mask)
+        cache.n += 1
+        logits_up, logits_down = self._logits(x.view(x.shape[0], 1, 3, -1))
+        return logits_up[:, 0], logits_down[:, 0]
+
+
+def _check_config(cfg: GPTConfig) -> None:
+    problems = []
+    if cfg.n_embd % cfg.n_head or (cfg.n_embd // cfg.n_head) % 2:
+        problems.append(f"n_embd {cfg.n_embd} must split into {cfg.n_head} heads of even width")
+    if cfg.lookahead_codes not in (0, 1):
+        problems.append(f"lookahead_codes must be 0 or 1, got {cfg.lookahead_codes}")
+    if cfg.context < 1 or cfg.n_layer_base < 0 or cfg.n_layer_head < 0 \
+            or cfg.n_layer_base + cfg.n_layer_head < 1:
+        problems.append("context and the layer count must be at least 1")
+    if problems:
+        raise MidgetError(f"gpt config: {problems[0]}")
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
