@@ -155,8 +155,16 @@ def load_config(cls, saved: dict, where: str = "config"):
 _CONFIG_TYPES = {c.__name__: c for c in (FeatureConfig, VQVAEConfig, MusicConfig, GPTConfig, TrainConfig)}
 
 
+def gpt_window(context: int) -> int:
+    """GPT training window in frames: 2 * context + 1 code steps, so the banded attention
+    window (context steps) actually slides during training as it does in generation
+    (with windows of `context` steps or fewer, deep layers would never meet keys that
+    carry history from before their window). The paper trained on 240 frames."""
+    return CODE_FRAMES * (2 * context + 1)
+
+
 def _paper() -> ModelConfig:
-    return ModelConfig(preset="paper")
+    return ModelConfig(preset="paper", gpt_train=TrainConfig(window=gpt_window(30), stride=16))
 
 
 def _small() -> ModelConfig:
@@ -168,7 +176,7 @@ def _small() -> ModelConfig:
         gpt=GPTConfig(n_layer_base=3, n_layer_head=3, n_head=4, n_embd=192, context=30,
                       n_codes_up=256, n_codes_down=256, music_dim=128),
         vqvae_train=TrainConfig(lr=3e-4, batch=32, steps=4000),
-        gpt_train=TrainConfig(lr=3e-4, batch=32, steps=4000),
+        gpt_train=TrainConfig(lr=3e-4, batch=32, steps=4000, window=gpt_window(30), stride=16),
     )
 
 
@@ -182,7 +190,8 @@ def _tiny() -> ModelConfig:
         gpt=GPTConfig(n_layer_base=1, n_layer_head=1, n_head=2, n_embd=32, context=8,
                       dropout=0.0, n_codes_up=32, n_codes_down=32, music_dim=32),
         vqvae_train=TrainConfig(lr=1e-3, batch=32, steps=200, window=64, stride=16, val_every=100, ckpt_every=100),
-        gpt_train=TrainConfig(lr=1e-3, batch=8, steps=200, window=64, stride=16, val_every=100, ckpt_every=100),
+        gpt_train=TrainConfig(lr=1e-3, batch=8, steps=200, window=gpt_window(8), stride=16, val_every=100,
+                              ckpt_every=100),
     )
 
 

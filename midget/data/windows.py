@@ -1,0 +1,225 @@
+"""Training windows, motion features and their normalisation statistics.
+
+Motion features (what the VQ-VAE sees)
+--------------------------------------
+Joints (T, 24, 3), y-up metres, become a "raw feature" array of the same shape:
+
+- slot 0 (the pelvis) holds the root's world-frame velocity and height,
+  ``(vx, y, vz)`` with ``v[t] = root[t] - root[t-1]`` in metres per frame
+  (``v[0] = 0`` at the start of a sequence, the real previous-frame difference
+  inside a window);
+- slots 1..23 hold the joints relative to the root, in the world frame.
+
+Everything stays in the world frame (no heading normalisation): the velocity is
+integrated back with a plain running sum, and the two augmentations act on the
+raw array exactly as on joints: a rotation about the vertical axis rotates every
+3-vector (it turns the root velocity and keeps the height), a left/right mirror
+swaps the joints and negates x (including vx).
+
+The model's feature vector (T, 72) is ``[upper (45) | lower (27)]``: the 15 upper
+joints of `skeleton.UPPER`, then the 9 lower joints of `skeleton.LOWER`, whose
+first slot is the pelvis, i.e. the root velocity/height.
+
+Decoding integrates the root back: ``root_xz[t] = origin_xz + sum_{s<=t} v_xz[s]``,
+so ``origin_xz`` is the root's position *before* frame 0 (the root at frame 0
+when ``v[0] = 0``).
+
+Windows
+-------
+`MotionWindows` holds the raw features of a split, the window starts
+(``window`` frames every ``stride`` frames; shorter sequences are skipped), and
+draws augmented, normalised batches from a `torch.Generator` (whose state is part
+of a training checkpoint). Normalisation statistics are per-dimension mean/std of
+the 72 features over every frame of the training split; the model stores them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from midget import skeleton
+from midget.errors import MidgetError
+
+UP_DIM = 3 * len(skeleton.UPPER)      # 45
+DOWN_DIM = 3 * len(skeleton.LOWER)    # 27
+FEAT_DIM = UP_DIM + DOWN_DIM          # 72
+STD_FLOOR = 1e-4                      # a dimension that barely moves is not blown up
+
+_UPPER = list(skeleton.UPPER)
+_LOWER = list(skeleton.LOWER)
+_MIRROR = list(skeleton.MIRROR)
+
+
+# ----------------------------------------------------------------------------- features
+
+def joints_to_raw(joints: torch.Tensor, prev_root: torch.Tensor | None = None) -> torch.Tensor:
+    """Joints (..., T, 24, 3) -> raw features (..., T, 24, 3) (see the module docstring).
+
+    prev_root (..., 3): the root one frame before frame 0; None gives v[0] = 0.
+    """
+    root = joints[..., :, 0, :]  # (..., T, 3)
+    first = root[..., :1, :] if prev_root is None else prev_root[..., None, :]
+    vel = torch.diff(root, dim=-2, prepend=first)  # (..., T, 3)
+    raw = joints - joints[..., :, :1, :]  # (..., T, 24, 3) root-relative
+    root_slot = torch.stack([vel[..., 0], root[..., 1], vel[..., 2]], -1)  # (..., T, 3)
+    return torch.cat([root_slot[..., None, :], raw[..., 1:, :]], -2)
+
+
+def raw_to_joints(raw: torch.Tensor, origin_xz: torch.Tensor | None = None) -> torch.Tensor:
+    """Raw features (..., T, 24, 3) -> joints, integrating the root velocity from origin_xz (..., 2)."""
+    vel_xz = raw[..., :, 0, [0, 2]].double()  # (..., T, 2), summed in float64: long walks stay exact
+    root_xz = torch.cumsum(vel_xz, dim=-2)  # (..., T, 2)
+    if origin_xz is not None:
+        root_xz = root_xz + origin_xz[..., None, :].double()
+    root_xz = root_xz.to(raw.dtype)
+    root = torch.stack([root_xz[..., 0], raw[..., :, 0, 1], root_xz[..., 1]], -1)  # (..., T, 3)
+    rel = torch.cat([torch.zeros_like(raw[..., :1, :]), raw[..., 1:, :]], -2)
+    return rel + root[..., None, :]
+
+
+def raw_to_features(raw: torch.Tensor) -> torch.Tensor:
+    """(..., T, 24, 3) -> (..., T, 72) = [upper 45 | lower 27]."""
+    up = raw[..., _UPPER, :].flatten(-2)  # (..., T, 45)
+    down = raw[..., _LOWER, :].flatten(-2)  # (..., T, 27)
+    return torch.cat([up, down], -1)
+
+
+def features_to_raw(feats: torch.Tensor) -> torch.Tensor:
+    """(..., T, 72) -> (..., T, 24, 3), the inverse of `raw_to_features`."""
+    up = feats[..., :UP_DIM].unflatten(-1, (len(_UPPER), 3))
+    down = feats[..., UP_DIM:].unflatten(-1, (len(_LOWER), 3))
+    raw = feats.new_zeros(*feats.shape[:-1], skeleton.NUM_JOINTS, 3)
+    raw[..., _UPPER, :] = up
+    raw[..., _LOWER, :] = down
+    return raw
+
+
+def root_relative(joints: torch.Tensor) -> torch.Tensor:
+    """Joints with the root subtracted per frame (for MPJPE)."""
+    return joints - joints[..., :, :1, :]
+
+
+# ----------------------------------------------------------------------------- augmentation
+
+def mirror_raw(raw: torch.Tensor) -> torch.Tensor:
+    """Left/right mirror of raw features: swap joints, negate x (vx for the root slot)."""
+    out = raw[..., _MIRROR, :].clone()
+    out[..., 0] = -out[..., 0]
+    return out
+
+
+def rotate_raw(raw: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
+    """Rotate raw features (B, T, 24, 3) about +y by angle (B,) radians (right-handed)."""
+    c, s = torch.cos(angle)[:, None, None], torch.sin(angle)[:, None, None]  # (B, 1, 1)
+    x, y, z = raw.unbind(-1)
+    return torch.stack([c * x + s * z, y, -s * x + c * z], -1)
+
+
+def augment(raw: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    """Random mirror (p = 0.5) and a uniform rotation about the vertical axis, per window."""
+    b = raw.shape[0]
+    flip = torch.rand(b, generator=generator) < 0.5  # (B,)
+    angle = torch.rand(b, generator=generator, dtype=raw.dtype) * (2 * math.pi)  # (B,)
+    raw = torch.where(flip[:, None, None, None], mirror_raw(raw), raw)
+    return rotate_raw(raw, angle)
+
+
+# ----------------------------------------------------------------------------- statistics
+
+@dataclass
+class Normalisation:
+    mean: torch.Tensor  # (72,)
+    std: torch.Tensor   # (72,)
+
+    def apply(self, feats: torch.Tensor) -> torch.Tensor:
+        return (feats - self.mean) / self.std
+
+    def invert(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.std + self.mean
+
+
+def feature_stats(raws: list[torch.Tensor]) -> Normalisation:
+    """Per-dimension mean/std of the features over every frame of the given sequences."""
+    feats = torch.cat([raw_to_features(r.double()) for r in raws], 0)  # (N, 72)
+    mean = feats.mean(0)
+    std = feats.std(0, unbiased=False).clamp_min(STD_FLOOR)
+    return Normalisation(mean.float(), std.float())
+
+
+# ----------------------------------------------------------------------------- windows
+
+def window_starts(length: int, window: int, stride: int) -> list[int]:
+    """Start frames of every full window of a sequence (none when it is too short)."""
+    return list(range(0, length - window + 1, stride)) if length >= window else []
+
+
+class MotionWindows:
+    """Windows of raw motion features over one split.
+
+    raws: one (T_i, 24, 3) raw-feature tensor per sequence (float32).
+    """
+
+    def __init__(self, raws: list[torch.Tensor], names: list[str], window: int, stride: int,
+                 where: str = "data"):
+        if window % 8:
+            raise MidgetError(f"{where}: window {window} is not a multiple of 8 frames")
+        if stride < 1:
+            raise MidgetError(f"{where}: stride must be at least 1 frame, got {stride}")
+        self.window, self.stride, self.names = window, stride, list(names)
+        self.raws = [r.float() for r in raws]
+        self.index = [(i, s) for i, r in enumerate(self.raws) for s in window_starts(len(r), window, stride)]
+        if not self.index:
+            longest = max((len(r) for r in self.raws), default=0)
+            raise MidgetError(f"{where}: no sequence is at least {window} frames long "
+                              f"(longest {longest}, {len(self.raws)} sequences)")
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    @classmethod
+    def from_joints(cls, joints: list[np.ndarray], names: list[str], window: int, stride: int,
+                    where: str = "data") -> "MotionWindows":
+        raws = [joints_to_raw(torch.as_tensor(np.asarray(j, dtype=np.float64))).float() for j in joints]
+        return cls(raws, names, window, stride, where)
+
+    def stats(self) -> Normalisation:
+        return feature_stats(self.raws)
+
+    def raw_window(self, k: int) -> torch.Tensor:
+        i, s = self.index[k]
+        return self.raws[i][s:s + self.window]  # (W, 24, 3)
+
+    def raw_batch(self, ks) -> torch.Tensor:
+        return torch.stack([self.raw_window(int(k)) for k in ks])  # (B, W, 24, 3)
+
+    def sample(self, batch: int, generator: torch.Generator, norm: Normalisation,
+               augmentation: bool = True) -> torch.Tensor:
+        """A random batch (with replacement) of normalised features (B, W, 72)."""
+        ks = torch.randint(len(self.index), (batch,), generator=generator)
+        raw = self.raw_batch(ks)
+        if augmentation:
+            raw = augment(raw, generator)
+        return norm.apply(raw_to_features(raw))
+
+    def batches(self, batch: int):
+        """Every window in order, as raw-feature batches (B, W, 24, 3) (for validation)."""
+        for i in range(0, len(self.index), batch):
+            yield self.raw_batch(range(i, min(i + batch, len(self.index))))
+
+
+def load_split(root, split: str, window: int, stride: int) -> MotionWindows:
+    """Windows of one split of an AIST++-layout directory."""
+    from midget.data.aistpp import AISTDataset
+
+    ds = AISTDataset(root)
+    names = ds.names(split)
+    if not names:
+        raise MidgetError(f"{Path(root) / 'splits' / f'crossmodal_{split}.txt'}: the {split} split is empty")
+    seqs = [ds.load(n) for n in names]
+    return MotionWindows.from_joints([s.joints for s in seqs], names, window, stride,
+                                     where=f"{root} ({split} split)")

@@ -1,0 +1,313 @@
+"""Motion VQ-VAE: two half models (upper body, lower body + root), the paper's §3.1.
+
+Features and shapes (see `midget.data.windows`): normalised features x (B, T, 72) =
+[upper 45 | lower 27], the lower half's first 3 values being the root's world-frame
+velocity (x, z, metres per frame) and height (y). T is a multiple of 8; one code per
+8 frames, so codes are (B, T/8).
+
+Each half (`HalfVQVAE`, attributes ``encoder``, ``quantizer``, ``decoder``):
+
+- encoder: conv k3 -> 3 x [stride-2 conv k4 -> residual stack] -> conv k3 to the code
+  width. A residual stack has ``depth`` blocks with dilations 1, g, g^2, ... (g =
+  ``dilation_growth``); a block is x + conv1(relu(conv3_dilated(relu(x)))), its conv1
+  zero-initialised so every block starts as the identity (trains faster and steadier).
+- quantizer: `midget.models.quantizer.EMACodebook`; the codes are
+  ``vq.up.quantizer.codebook`` and ``vq.down.quantizer.codebook``, each (K, D).
+- decoder, mirroring the encoder: conv k3 -> 3 x [residual stack (dilations reversed)
+  -> nearest x2 upsampling -> conv k3] -> conv k3 to the half's 45 or 27 values.
+
+With ``cfg.causal`` (the live presets) every convolution is left-padded: the frames of
+code t depend only on codes <= t, and code t sees only frames <= 8t+7 (its own chunk
+and the past). Without it the padding is symmetric.
+
+The model (`MotionVQVAE`, attributes ``up``, ``down``, and the normalisation buffers
+``feat_mean``/``feat_std`` (72,) set from the training split) offers:
+
+- ``encode(x) -> (codes_up, codes_down)``, ``decode(codes_up, codes_down) -> x``:
+  normalised features, codes (B, T/8) int64;
+- ``decode_soft(probs_up, probs_down) -> x``: probs (B, T/8, K) times the codebook,
+  forward value of the top-1 codes, gradient through the probabilities (§3.3);
+- ``encode_joints(joints)``, ``decode_joints(codes_up, codes_down, origin_xz)``:
+  the same on joints (B, T, 24, 3) metres, the root integrated from origin_xz (B, 2);
+- streaming: ``state = vq.decoder_state(batch)``, then
+  ``frames, state = vq.decode_step(state, code_up (B,), code_down (B,))`` gives the 8
+  new frames as joints (B, 8, 24, 3), equal to the full causal decode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from midget.config import CODE_FRAMES, VQVAEConfig
+from midget.data import windows as W
+from midget.errors import MidgetError
+from midget.losses import reconstruction_loss
+from midget.models.quantizer import EMACodebook
+
+StreamCache = dict  # conv module -> its last inputs (B, C, pad)
+
+
+# ----------------------------------------------------------------------------- layers
+
+class TemporalConv(nn.Conv1d):
+    """Conv1d over time, left-padded when causal, symmetric otherwise.
+
+    In streaming use (`cache` given; causal, stride 1) the zero padding is replaced by
+    the layer's previous inputs, kept in the cache: running chunk after chunk equals
+    running the whole sequence at once.
+    """
+
+    def __init__(self, c_in: int, c_out: int, kernel: int, stride: int = 1, dilation: int = 1,
+                 causal: bool = True):
+        super().__init__(c_in, c_out, kernel, stride=stride, dilation=dilation)
+        self.causal = causal
+        self.pad = dilation * (kernel - 1) + 1 - stride  # keeps T_out = T_in / stride
+
+    def forward(self, x: torch.Tensor, cache: StreamCache | None = None) -> torch.Tensor:
+        if cache is None:
+            left = self.pad if self.causal else self.pad // 2
+            x = F.pad(x, (left, self.pad - left))  # (B, C, T + pad)
+        elif self.pad:
+            prev = cache.get(self)
+            if prev is None:
+                prev = x.new_zeros(x.shape[0], x.shape[1], self.pad)
+            x = torch.cat([prev, x], -1)  # (B, C, pad + n)
+            cache[self] = x[..., x.shape[-1] - self.pad:]
+        return self._conv_forward(x, self.weight, self.bias)
+
+
+class ResBlock(nn.Module):
+    def __init__(self, width: int, dilation: int, causal: bool):
+        super().__init__()
+        self.conv = TemporalConv(width, width, 3, dilation=dilation, causal=causal)
+        self.proj = TemporalConv(width, width, 1, causal=causal)
+        nn.init.zeros_(self.proj.weight)  # each block starts as the identity: faster, stabler start
+        nn.init.zeros_(self.proj.bias)
+
+    def forward(self, x: torch.Tensor, cache: StreamCache | None = None) -> torch.Tensor:
+        h = self.conv(F.relu(x), cache)  # (B, W, T)
+        return x + self.proj(F.relu(h), cache)
+
+
+class ResStack(nn.Module):
+    def __init__(self, width: int, depth: int, growth: int, causal: bool, reverse: bool = False):
+        super().__init__()
+        dilations = [growth ** i for i in range(depth)]
+        if reverse:
+            dilations = dilations[::-1]
+        self.blocks = nn.ModuleList(ResBlock(width, d, causal) for d in dilations)
+
+    def forward(self, x: torch.Tensor, cache: StreamCache | None = None) -> torch.Tensor:
+        for block in self.blocks:
+            x = block(x, cache)
+        return x
+
+
+class Encoder(nn.Module):
+    """(B, C_in, T) -> (B, code_dim, T / 2**stages)."""
+
+    def __init__(self, c_in: int, cfg: VQVAEConfig):
+        super().__init__()
+        w, c = cfg.width, cfg.causal
+        self.conv_in = TemporalConv(c_in, w, 3, causal=c)
+        self.stages = nn.ModuleList(
+            nn.ModuleDict({"down": TemporalConv(w, w, 4, stride=2, causal=c),
+                           "res": ResStack(w, cfg.depth, cfg.dilation_growth, c)})
+            for _ in range(cfg.stages))
+        self.conv_out = TemporalConv(w, cfg.code_dim, 3, causal=c)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.conv_in(x)  # (B, W, T)
+        for stage in self.stages:
+            h = stage["res"](stage["down"](h))  # (B, W, T / 2)
+        return self.conv_out(h)  # (B, D, T / 8)
+
+
+class Decoder(nn.Module):
+    """(B, code_dim, T') -> (B, C_out, T' * 2**stages); streams with a cache when causal."""
+
+    def __init__(self, c_out: int, cfg: VQVAEConfig):
+        super().__init__()
+        w, c = cfg.width, cfg.causal
+        self.conv_in = TemporalConv(cfg.code_dim, w, 3, causal=c)
+        self.stages = nn.ModuleList(
+            nn.ModuleDict({"res": ResStack(w, cfg.depth, cfg.dilation_growth, c, reverse=True),
+                           "up": TemporalConv(w, w, 3, causal=c)})
+            for _ in range(cfg.stages))
+        self.conv_out = TemporalConv(w, c_out, 3, causal=c)
+
+    def forward(self, z: torch.Tensor, cache: StreamCache | None = None) -> torch.Tensor:
+        h = self.conv_in(z, cache)  # (B, W, T')
+        for stage in self.stages:
+            h = stage["res"](h, cache)
+            h = stage["up"](h.repeat_interleave(2, dim=-1), cache)  # (B, W, 2 T')
+        return self.conv_out(h, cache)  # (B, C_out, 8 T')
+
+
+# ----------------------------------------------------------------------------- halves
+
+class HalfVQVAE(nn.Module):
+    """Encoder, EMA codebook and decoder for one body half with `dim` values a frame."""
+
+    def __init__(self, dim: int, cfg: VQVAEConfig):
+        super().__init__()
+        self.dim = dim
+        self.encoder = Encoder(dim, cfg)
+        self.quantizer = EMACodebook(cfg.n_codes, cfg.code_dim, cfg.decay, cfg.dead_code_threshold,
+                                     cfg.codebook_init)
+        self.decoder = Decoder(dim, cfg)
+
+    def encode_continuous(self, x: torch.Tensor) -> torch.Tensor:
+        """x (B, T, C) -> encoder output (B, T/8, D)."""
+        return self.encoder(x.transpose(1, 2)).transpose(1, 2)
+
+    def decode_codes(self, q: torch.Tensor, cache: StreamCache | None = None) -> torch.Tensor:
+        """Code vectors (B, T', D) -> (B, 8 T', C)."""
+        return self.decoder(q.transpose(1, 2), cache).transpose(1, 2)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """x (B, T, C) -> (reconstruction (B, T, C), codes (B, T/8), commitment loss)."""
+        e = self.encode_continuous(x)  # (B, T/8, D)
+        q, idx, commit = self.quantizer(e)
+        return self.decode_codes(q), idx, commit
+
+
+@dataclass
+class DecoderState:
+    """Streaming decoder state: per-layer input history of both halves, world root x/z."""
+    up: StreamCache = field(default_factory=dict)
+    down: StreamCache = field(default_factory=dict)
+    root_xz: torch.Tensor | None = None  # (B, 2) float64, the root before the next frame
+    steps: int = 0
+
+
+@dataclass
+class VQOutput:
+    recon: torch.Tensor        # (B, T, 72) normalised features
+    codes_up: torch.Tensor     # (B, T/8)
+    codes_down: torch.Tensor   # (B, T/8)
+    commit: torch.Tensor       # () commitment loss, both halves
+
+
+# ----------------------------------------------------------------------------- the model
+
+class MotionVQVAE(nn.Module):
+    def __init__(self, cfg: VQVAEConfig):
+        super().__init__()
+        if 2 ** cfg.stages != CODE_FRAMES:
+            raise MidgetError(f"vqvae.stages: {cfg.stages} stride-2 stages give {2 ** cfg.stages} "
+                              f"frames a code; the project runs at {CODE_FRAMES}")
+        if cfg.rec_loss not in ("l1", "l2"):
+            raise MidgetError(f"vqvae.rec_loss: expected 'l1' or 'l2', got {cfg.rec_loss!r}")
+        if cfg.codebook_init not in ("kmeans++", "random"):
+            raise MidgetError(f"vqvae.codebook_init: expected 'kmeans++' or 'random', got {cfg.codebook_init!r}")
+        self.cfg = cfg
+        self.up = HalfVQVAE(W.UP_DIM, cfg)
+        self.down = HalfVQVAE(W.DOWN_DIM, cfg)
+        self.register_buffer("feat_mean", torch.zeros(W.FEAT_DIM))
+        self.register_buffer("feat_std", torch.ones(W.FEAT_DIM))
+
+    # -- normalisation
+
+    def set_normalisation(self, norm: W.Normalisation) -> None:
+        self.feat_mean.copy_(norm.mean)
+        self.feat_std.copy_(norm.std)
+
+    @property
+    def normalisation(self) -> W.Normalisation:
+        return W.Normalisation(self.feat_mean, self.feat_std)
+
+    # -- training
+
+    def forward(self, x: torch.Tensor) -> VQOutput:
+        self._check_length(x.shape[1])
+        rec_up, idx_up, commit_up = self.up(x[..., :W.UP_DIM])
+        rec_down, idx_down, commit_down = self.down(x[..., W.UP_DIM:])
+        return VQOutput(torch.cat([rec_up, rec_down], -1), idx_up, idx_down, commit_up + commit_down)
+
+    def loss(self, out: VQOutput, x: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        """Eq. 2 without the EMA term (it is not a gradient loss): L_REC + beta * L_COM."""
+        cfg = self.cfg
+        rec, parts = reconstruction_loss(out.recon.float(), x.float(), cfg.w_vel, cfg.w_acc, cfg.rec_loss)
+        total = rec + cfg.beta * out.commit
+        return total, dict(parts, rec=rec.detach(), commit=out.commit.detach())
+
+    # -- codes <-> normalised features
+
+    def _check_length(self, t: int) -> None:
+        if t % CODE_FRAMES:
+            raise MidgetError(f"motion of {t} frames: the VQ-VAE needs a multiple of {CODE_FRAMES}")
+
+    @torch.no_grad()
+    def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalised features (B, T, 72) -> codes (B, T/8) for each half."""
+        self._check_length(x.shape[1])
+        codes = []
+        for half, part in ((self.up, x[..., :W.UP_DIM]), (self.down, x[..., W.UP_DIM:])):
+            e = half.encode_continuous(part).float()  # (B, T/8, D)
+            codes.append(half.quantizer.nearest(e.flatten(0, 1)).view(e.shape[:2]))
+        return codes[0], codes[1]
+
+    def decode(self, codes_up: torch.Tensor, codes_down: torch.Tensor) -> torch.Tensor:
+        """Codes (B, T') each -> normalised features (B, 8 T', 72)."""
+        up = self.up.decode_codes(self.up.quantizer.lookup(codes_up))
+        down = self.down.decode_codes(self.down.quantizer.lookup(codes_down))
+        return torch.cat([up, down], -1)
+
+    def decode_soft(self, probs_up: torch.Tensor, probs_down: torch.Tensor) -> torch.Tensor:
+        """Code probabilities (B, T', K) each -> normalised features (B, 8 T', 72), the
+        forward value of the top-1 codes with gradients flowing into the probabilities."""
+        up = self.up.decode_codes(self.up.quantizer.soft_lookup(probs_up))
+        down = self.down.decode_codes(self.down.quantizer.soft_lookup(probs_down))
+        return torch.cat([up, down], -1)
+
+    # -- joints
+
+    def features_to_joints(self, x: torch.Tensor, origin_xz: torch.Tensor | None = None) -> torch.Tensor:
+        """Normalised features (B, T, 72) -> joints (B, T, 24, 3); differentiable."""
+        return W.raw_to_joints(W.features_to_raw(self.normalisation.invert(x.float())), origin_xz)
+
+    def joints_to_features(self, joints: torch.Tensor, prev_root: torch.Tensor | None = None) -> torch.Tensor:
+        """Joints (B, T, 24, 3) -> normalised features (B, T, 72)."""
+        raw = W.joints_to_raw(joints.to(self.feat_mean), prev_root)
+        return self.normalisation.apply(W.raw_to_features(raw))
+
+    def encode_joints(self, joints: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Joints (B, T, 24, 3) or (T, 24, 3), metres -> codes (B, T/8) (or (T/8,))."""
+        single = joints.dim() == 3
+        j = joints[None] if single else joints
+        up, down = self.encode(self.joints_to_features(j))
+        return (up[0], down[0]) if single else (up, down)
+
+    @torch.no_grad()
+    def decode_joints(self, codes_up: torch.Tensor, codes_down: torch.Tensor,
+                      origin_xz: torch.Tensor | None = None) -> torch.Tensor:
+        """Codes (B, T') -> joints (B, 8 T', 24, 3) with the root integrated from origin_xz (B, 2)."""
+        return self.features_to_joints(self.decode(codes_up, codes_down), origin_xz)
+
+    # -- streaming
+
+    def decoder_state(self, batch: int, origin_xz: torch.Tensor | None = None) -> DecoderState:
+        """A fresh streaming state: no codes heard, the root at origin_xz (B, 2) (default 0)."""
+        if not self.cfg.causal:
+            raise MidgetError("vqvae.causal is false: this decoder looks at future codes and cannot stream")
+        dev = self.feat_mean.device
+        root = torch.zeros(batch, 2, device=dev) if origin_xz is None else origin_xz.to(dev)
+        return DecoderState(root_xz=root.double().clone())
+
+    @torch.no_grad()
+    def decode_step(self, state: DecoderState, code_up: torch.Tensor,
+                    code_down: torch.Tensor) -> tuple[torch.Tensor, DecoderState]:
+        """One code pair (B,) each -> the 8 frames it finalises, joints (B, 8, 24, 3) metres."""
+        up = self.up.decode_codes(self.up.quantizer.lookup(code_up[:, None]), state.up)  # (B, 8, 45)
+        down = self.down.decode_codes(self.down.quantizer.lookup(code_down[:, None]), state.down)  # (B, 8, 27)
+        x = torch.cat([up, down], -1)  # (B, 8, 72)
+        joints = self.features_to_joints(x, state.root_xz)  # (B, 8, 24, 3)
+        vel_xz = W.features_to_raw(self.normalisation.invert(x.float()))[:, :, 0, [0, 2]]  # (B, 8, 2)
+        state.root_xz = state.root_xz + vel_xz.double().sum(1)
+        state.steps += 1
+        return joints, state

@@ -1,0 +1,334 @@
+"""Pieces every training stage shares: runtime (device, AMP, DDP), data sources, RNG
+state, checkpoints, the JSONL metrics log and the progress bar.
+
+Runtime: ``--device cpu|cuda``; launched by ``torchrun`` (WORLD_SIZE > 1) the process
+joins a process group (NCCL on CUDA, gloo on CPU) and takes the GPU of its local rank.
+AMP is bfloat16 autocast on CUDA and off on CPU.
+
+Checkpoint directory (one per saved step, ``RUN_DIR/checkpoints/step_NNNNNNN``)::
+
+    model.safetensors   the weights and buffers (never pickled)
+    train_state.pt      optimiser state, step, RNG states of every rank (torch.save;
+                        read back with torch.load(weights_only=True): nothing executes)
+    config.json         the full ModelConfig and the run's settings
+
+``RUN_DIR/checkpoints/latest`` names the newest one. A checkpoint is written to a
+temporary directory and renamed, so an interrupted save never leaves a half checkpoint.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import math
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+import torch.distributed as dist
+from safetensors.torch import load_file, save_file
+
+from midget.config import ModelConfig
+from midget.errors import MidgetError
+
+
+# ----------------------------------------------------------------------------- runtime
+
+@dataclass
+class Runtime:
+    device: torch.device
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+    @property
+    def distributed(self) -> bool:
+        return self.world_size > 1
+
+    def autocast(self):
+        """bfloat16 autocast on CUDA; nothing on CPU (bit-for-bit resumable)."""
+        if self.device.type == "cuda":
+            return torch.autocast("cuda", dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    def barrier(self) -> None:
+        if self.distributed:
+            dist.barrier()
+
+
+def setup_runtime(device: str = "cpu") -> Runtime:
+    """The device (and process group, under torchrun) this process trains on."""
+    if device not in ("cpu", "cuda"):
+        raise MidgetError(f"--device: expected cpu or cuda, got {device!r}")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise MidgetError("--device cuda: no CUDA GPU is available (use --device cpu)")
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    local = int(os.environ.get("LOCAL_RANK", "0"))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if device == "cuda" else "gloo")
+    if device == "cuda":
+        torch.cuda.set_device(local)
+        dev = torch.device("cuda", local)
+    else:
+        dev = torch.device("cpu")
+        local_world = int(os.environ.get("LOCAL_WORLD_SIZE", str(world)))
+        if local_world > 1:  # share the cores instead of oversubscribing them
+            torch.set_num_threads(max(1, (os.cpu_count() or 1) // local_world))
+    return Runtime(dev, rank, world, local)
+
+
+def teardown_runtime(rt: Runtime) -> None:
+    if rt.distributed and dist.is_initialized():
+        dist.destroy_process_group()
+
+
+def all_reduce_mean(value: float, rt: Runtime) -> float:
+    if not rt.distributed:
+        return value
+    t = torch.tensor([value], dtype=torch.float64, device=rt.device)
+    dist.all_reduce(t)
+    return t.item() / rt.world_size
+
+
+# ----------------------------------------------------------------------------- data sources
+
+SYNTHETIC_DEFAULTS = {"tiny": (32, 8.0), "small": (240, 32.0), "paper": (600, 60.0)}
+
+
+def default_cache_dir() -> Path:
+    return Path(os.environ.get("MIDGET_CACHE", Path.home() / ".cache" / "midget"))
+
+
+def resolve_data(spec: str, preset_name: str, cache_dir: Path | None = None, seed: int = 0,
+                 rt: Runtime | None = None) -> Path:
+    """`synthetic[:COUNTxSECONDS]`, `aistpp:PATH` or a directory -> an AIST++-layout directory.
+
+    The synthetic corpus is generated once into the cache directory (by rank 0 under
+    DDP; the others wait) and reused afterwards.
+    """
+    if spec == "synthetic" or spec.startswith("synthetic:"):
+        count, seconds = SYNTHETIC_DEFAULTS.get(preset_name, SYNTHETIC_DEFAULTS["small"])
+        if spec.startswith("synthetic:"):
+            try:
+                c, s = spec.split(":", 1)[1].lower().split("x")
+                count, seconds = int(c), float(s)
+            except ValueError:
+                raise MidgetError(f"--data {spec}: expected synthetic:COUNTxSECONDS, e.g. synthetic:12x8") from None
+        root = Path(cache_dir or default_cache_dir()) / f"synthetic-{count}x{seconds:g}s-seed{seed}"
+        if rt is None or rt.is_main:
+            if not (root / "splits" / "crossmodal_train.txt").is_file():
+                try:
+                    from midget.data.synthetic import generate_corpus
+                except ModuleNotFoundError as exc:
+                    if exc.name != "midget.data.synthetic":
+                        raise
+                    raise MidgetError("--data synthetic: this installation has no synthetic corpus "
+                                      "generator (midget.data.synthetic)") from None
+                generate_corpus(root, count=count, seconds=seconds, seed=seed, progress=True)
+        if rt is not None:
+            rt.barrier()
+        return root
+    path = Path(spec[len("aistpp:"):] if spec.startswith("aistpp:") else spec)
+    if not path.is_dir():
+        raise MidgetError(f"--data {spec}: no such directory")
+    return path
+
+
+# ----------------------------------------------------------------------------- RNG
+
+def rng_state(generator: torch.Generator, rt: Runtime) -> dict:
+    state = {"torch": torch.get_rng_state(), "data": generator.get_state()}
+    if rt.device.type == "cuda":
+        state["cuda"] = torch.cuda.get_rng_state(rt.device)
+    return state
+
+
+def set_rng_state(state: dict, generator: torch.Generator, rt: Runtime) -> None:
+    torch.set_rng_state(state["torch"])
+    generator.set_state(state["data"])
+    if "cuda" in state and rt.device.type == "cuda":
+        torch.cuda.set_rng_state(state["cuda"], rt.device)
+
+
+def gather_rng_states(state: dict, rt: Runtime) -> list[dict]:
+    """Every rank's RNG state, on every rank (so rank 0 can save them all)."""
+    if not rt.distributed:
+        return [state]
+    cpu = {k: v.cpu() for k, v in state.items()}
+    out: list = [None] * rt.world_size
+    dist.all_gather_object(out, cpu)
+    return out
+
+
+# ----------------------------------------------------------------------------- config checks
+
+def first_difference(a, b, prefix: str = "") -> str | None:
+    """Path of the first field where two (nested) config dicts differ, or None."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        for key in list(a) + [k for k in b if k not in a]:
+            if key not in a or key not in b:
+                return f"{prefix}{key}"
+            diff = first_difference(a[key], b[key], f"{prefix}{key}.")
+            if diff:
+                return diff
+        return None
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        a, b = list(a), list(b)
+    return None if a == b else prefix.rstrip(".")
+
+
+def _lookup(d: dict, path: str):
+    for part in path.split("."):
+        if not isinstance(d, dict) or part not in d:
+            return "(missing)"
+        d = d[part]
+    return d
+
+
+def check_same_config(saved: dict, current: dict, where: str) -> None:
+    """MidgetError naming the first field where a checkpoint's config differs from the run's."""
+    diff = first_difference(current, saved)  # in the run's (dataclass) field order
+    if diff:
+        raise MidgetError(f"{where}: checkpoint has {diff} = {_lookup(saved, diff)!r} but this run "
+                          f"has {_lookup(current, diff)!r} (same --preset and settings are needed to resume)")
+
+
+# ----------------------------------------------------------------------------- weights
+
+def save_weights(model: torch.nn.Module, path: Path, metadata: dict | None = None) -> None:
+    """State dict (parameters and buffers) -> safetensors, optional string metadata."""
+    tensors = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
+    save_file(tensors, str(path), metadata=metadata)
+
+
+def load_weights(model: torch.nn.Module, path: Path) -> None:
+    """Strict safetensors load; a missing, unexpected or mis-shaped tensor is named."""
+    path = Path(path)
+    if not path.is_file():
+        raise MidgetError(f"{path}: no such weights file")
+    try:
+        tensors = load_file(str(path))
+    except Exception as exc:
+        raise MidgetError(f"{path}: not a safetensors file ({type(exc).__name__})") from None
+    own = model.state_dict()
+    missing = sorted(set(own) - set(tensors))
+    unexpected = sorted(set(tensors) - set(own))
+    if missing:
+        raise MidgetError(f"{path}: missing tensor {missing[0]!r} ({len(missing)} missing)")
+    if unexpected:
+        raise MidgetError(f"{path}: unexpected tensor {unexpected[0]!r} ({len(unexpected)} unexpected)")
+    for k in own:  # in the model's order, so the first mismatch named is the earliest layer
+        if tensors[k].shape != own[k].shape:
+            raise MidgetError(f"{path}: tensor {k!r} has shape {tuple(tensors[k].shape)}, "
+                              f"the model expects {tuple(own[k].shape)}")
+    model.load_state_dict(tensors, strict=True)
+
+
+# ----------------------------------------------------------------------------- checkpoints
+
+def checkpoint_root(run_dir: Path) -> Path:
+    return Path(run_dir) / "checkpoints"
+
+
+def latest_checkpoint(run_dir: Path) -> Path | None:
+    pointer = checkpoint_root(run_dir) / "latest"
+    if not pointer.is_file():
+        return None
+    path = checkpoint_root(run_dir) / pointer.read_text().strip()
+    return path if path.is_dir() else None
+
+
+def save_checkpoint(run_dir: Path, step: int, model: torch.nn.Module, optimizer: torch.optim.Optimizer,
+                    config: dict, rng_states: list[dict], keep: int = 2) -> Path:
+    """Write checkpoint `step` atomically, point `latest` at it, keep the newest `keep`."""
+    root = checkpoint_root(run_dir)
+    root.mkdir(parents=True, exist_ok=True)
+    name = f"step_{step:07d}"
+    tmp = root / f".{name}.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    save_weights(model, tmp / "model.safetensors")
+    torch.save({"step": step, "optimizer": optimizer.state_dict(), "rng": rng_states}, tmp / "train_state.pt")
+    (tmp / "config.json").write_text(json.dumps(config, indent=2, sort_keys=True))
+    final = root / name
+    shutil.rmtree(final, ignore_errors=True)
+    tmp.rename(final)
+    (root / "latest.tmp").write_text(name)
+    (root / "latest.tmp").replace(root / "latest")
+    for old in sorted(root.glob("step_*"))[:-keep]:
+        shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def read_checkpoint_config(ckpt: Path) -> dict:
+    path = Path(ckpt) / "config.json"
+    if not path.is_file():
+        raise MidgetError(f"{path}: checkpoint has no config.json")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise MidgetError(f"{path}: not valid JSON ({exc.msg})") from None
+
+
+def load_checkpoint(ckpt: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None,
+                    device: torch.device) -> dict:
+    """Load weights (strict) and, if given, the optimiser; returns the train state dict."""
+    ckpt = Path(ckpt)
+    load_weights(model, ckpt / "model.safetensors")
+    path = ckpt / "train_state.pt"
+    if not path.is_file():
+        raise MidgetError(f"{path}: checkpoint has no training state")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise MidgetError(f"{path}: unreadable training state ({type(exc).__name__})") from None
+    if optimizer is not None:
+        optimizer.load_state_dict(state["optimizer"])
+        for group in optimizer.state.values():  # optimiser tensors onto the model's device
+            for k, v in group.items():
+                if torch.is_tensor(v) and k != "step":
+                    group[k] = v.to(device)
+    return state
+
+
+def config_dict(cfg: ModelConfig, **settings) -> dict:
+    return {"model": cfg.to_dict(), **settings}
+
+
+# ----------------------------------------------------------------------------- logging
+
+class JsonlLogger:
+    """One JSON object a line, appended (a resumed run continues the same file)."""
+
+    def __init__(self, path: Path, enabled: bool = True):
+        self.path, self.enabled = Path(path), enabled
+        if enabled:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+
+    def log(self, **record) -> None:
+        if not self.enabled:
+            return
+        clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in record.items()}
+        with self.path.open("a") as f:
+            f.write(json.dumps({"time": round(time.time(), 3), **clean}) + "\n")
+
+
+def progress_bar(total: int, initial: int, enabled: bool, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, disable=not enabled, desc=desc, unit="step",
+                dynamic_ncols=True, smoothing=0.1)
+
+
+def dataclass_replace(obj, **changes):
+    """dataclasses.replace that ignores None values (unset CLI overrides)."""
+    return dataclasses.replace(obj, **{k: v for k, v in changes.items() if v is not None})

@@ -1,0 +1,223 @@
+"""Stage 1: train the motion VQ-VAE. build -> loop -> validate -> checkpoint.
+
+`train_vqvae` is what ``midget train vqvae`` calls. A run directory holds::
+
+    metrics.jsonl                 training lines (loss terms, codebook usage and
+                                  perplexity, speed) and validation lines (MPJPE)
+    checkpoints/step_NNNNNNN/     resumable checkpoints (see midget.train.loop)
+    vqvae.safetensors, vqvae.json the trained model (weights with the normalisation
+                                  statistics; the ModelConfig) for the next stages
+
+Validation MPJPE (mm) on the val split, over non-overlapping windows: ``mpjpe_mm`` on
+root-relative joints, ``mpjpe_world_mm`` on world joints with the decoded root
+trajectory integrated from the window's true start.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch.nn.parallel import DistributedDataParallel
+
+from midget.config import ModelConfig, TrainConfig, load_config, preset
+from midget.data import windows as W
+from midget.errors import MidgetError
+from midget.models.vqvae import MotionVQVAE
+from midget.train import loop as L
+
+
+@dataclass
+class Run:
+    """Everything `build` sets up for the loop."""
+    cfg: ModelConfig
+    train_cfg: TrainConfig
+    rt: L.Runtime
+    out: Path
+    model: MotionVQVAE
+    step_model: torch.nn.Module      # the DDP wrapper under torchrun, else the model
+    optimizer: torch.optim.Optimizer
+    train: W.MotionWindows
+    val: W.MotionWindows
+    generator: torch.Generator
+    settings: dict
+    step: int = 0
+
+
+# ----------------------------------------------------------------------------- build
+
+def build(preset_name: str, data: str, out, steps: int | None = None, batch: int | None = None,
+          device: str = "cpu", resume: bool = False, cache_dir=None, augment: bool = True,
+          seed: int | None = None) -> Run:
+    cfg = preset(preset_name)
+    tc = L.dataclass_replace(cfg.vqvae_train, steps=steps, batch=batch, seed=seed)
+    cfg = L.dataclass_replace(cfg, vqvae_train=tc)
+    rt = L.setup_runtime(device)
+    if tc.batch % rt.world_size:
+        raise MidgetError(f"--batch {tc.batch}: not divisible by the {rt.world_size} processes")
+    out = Path(out)
+    ckpt = L.latest_checkpoint(out) if resume else None
+    if resume and ckpt is None:
+        raise MidgetError(f"--resume: no checkpoint in {L.checkpoint_root(out)}")
+    if not resume and L.latest_checkpoint(out) is not None:
+        raise MidgetError(f"--out {out}: already holds checkpoints (add --resume to continue)")
+
+    root = L.resolve_data(data, preset_name, cache_dir, seed=tc.seed, rt=rt)
+    train = W.load_split(root, "train", tc.window, tc.stride)
+    val = W.load_split(root, "val", tc.window, tc.window)
+    settings = {"data": str(root), "augment": augment, "world_size": rt.world_size}
+
+    torch.manual_seed(tc.seed)  # same initial weights on every rank
+    model = MotionVQVAE(cfg.vqvae)
+    model.set_normalisation(train.stats())
+    model.to(rt.device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=tc.lr, betas=tc.betas)
+    generator = torch.Generator().manual_seed(tc.seed * 1000 + rt.rank)
+    torch.manual_seed(tc.seed * 1000 + rt.rank + 1)
+    run = Run(cfg, tc, rt, out, model, model, optimizer, train, val, generator, settings)
+    if ckpt is not None:
+        _resume(run, ckpt)
+    if rt.distributed:
+        run.step_model = DistributedDataParallel(
+            model, device_ids=[rt.local_rank] if rt.device.type == "cuda" else None,
+            broadcast_buffers=False)  # the codebook keeps itself in sync (quantizer.py)
+    return run
+
+
+def _resume(run: Run, ckpt: Path) -> None:
+    saved = L.read_checkpoint_config(ckpt)
+    current = L.config_dict(run.cfg, **run.settings)
+    # the step budget may grow on resume; everything else must match
+    saved_cmp = json.loads(json.dumps(saved))
+    saved_cmp["model"]["vqvae_train"]["steps"] = run.train_cfg.steps
+    L.check_same_config(saved_cmp, json.loads(json.dumps(current)), str(ckpt / "config.json"))
+    state = L.load_checkpoint(ckpt, run.model, run.optimizer, run.rt.device)
+    run.step = int(state["step"])
+    rngs = state["rng"]
+    if len(rngs) != run.rt.world_size:
+        raise MidgetError(f"{ckpt}: saved by {len(rngs)} processes, resumed with {run.rt.world_size}")
+    L.set_rng_state(rngs[run.rt.rank], run.generator, run.rt)
+
+
+# ----------------------------------------------------------------------------- validate
+
+@torch.no_grad()
+def validate(model: MotionVQVAE, windows: W.MotionWindows, device: torch.device, batch: int = 32) -> dict:
+    """MPJPE (mm) of reconstructions over every validation window, and codebook coverage."""
+    was_training = model.training
+    model.eval()
+    err_rel = err_world = frames = 0.0
+    used_up, used_down = set(), set()
+    for raw in windows.batches(batch):
+        raw = raw.to(device)  # (B, W, 24, 3)
+        gt = W.raw_to_joints(raw)  # (B, W, 24, 3), root integrated from 0
+        x = model.normalisation.apply(W.raw_to_features(raw))
+        cu, cd = model.encode(x)
+        pred = model.features_to_joints(model.decode(cu, cd))
+        err_world += (pred - gt).norm(dim=-1).mean(-1).sum().item()
+        err_rel += (W.root_relative(pred) - W.root_relative(gt)).norm(dim=-1)[..., 1:].mean(-1).sum().item()
+        frames += gt.shape[0] * gt.shape[1]
+        used_up.update(cu.unique().tolist())
+        used_down.update(cd.unique().tolist())
+    model.train(was_training)
+    k = model.cfg.n_codes
+    return {"mpjpe_mm": 1000 * err_rel / frames, "mpjpe_world_mm": 1000 * err_world / frames,
+            "codes_used_up": 100 * len(used_up) / k, "codes_used_down": 100 * len(used_down) / k}
+
+
+# ----------------------------------------------------------------------------- loop
+
+def train_step(run: Run) -> dict:
+    """One optimiser step on one batch; returns the (rank-local) loss terms."""
+    per_rank = run.train_cfg.batch // run.rt.world_size
+    x = run.train.sample(per_rank, run.generator, run.model.normalisation,
+                         run.settings["augment"]).to(run.rt.device)  # (B, W, 72)
+    with run.rt.autocast():
+        out = run.step_model(x)
+        loss, parts = run.model.loss(out, x)
+    run.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    run.optimizer.step()
+    return {"loss": loss.item(), **{k: v.item() for k, v in parts.items()}}
+
+
+def save(run: Run) -> None:
+    rng = L.gather_rng_states(L.rng_state(run.generator, run.rt), run.rt)
+    if run.rt.is_main:
+        L.save_checkpoint(run.out, run.step, run.model, run.optimizer,
+                          L.config_dict(run.cfg, **run.settings), rng)
+    run.rt.barrier()
+
+
+def export(run: Run) -> Path:
+    """The trained model for later stages: vqvae.safetensors + vqvae.json."""
+    path = run.out / "vqvae.safetensors"
+    if run.rt.is_main:
+        L.save_weights(run.model, path)
+        (run.out / "vqvae.json").write_text(json.dumps(run.cfg.to_dict(), indent=2, sort_keys=True))
+    run.rt.barrier()
+    return path
+
+
+def loop(run: Run, progress: bool = True, log_every: int = 10) -> dict:
+    tc, rt = run.train_cfg, run.rt
+    logger = L.JsonlLogger(run.out / "metrics.jsonl", enabled=rt.is_main)
+    bar = L.progress_bar(tc.steps, run.step, progress and rt.is_main, f"vqvae {run.cfg.preset}")
+    last_val: dict = {}
+    t0, s0 = time.perf_counter(), run.step
+    run.model.train()
+    while run.step < tc.steps:
+        terms = train_step(run)
+        run.step += 1
+        up, down = run.model.up.quantizer.stats(), run.model.down.quantizer.stats()
+        usage = (up["usage"] + down["usage"]) / 2
+        bar.update(1)
+        bar.set_postfix(loss=f"{terms['loss']:.4f}", usage=f"{usage:.0f}%", refresh=False)
+        if run.step % log_every == 0 or run.step == tc.steps:
+            rate = (run.step - s0) / max(time.perf_counter() - t0, 1e-9)
+            logger.log(step=run.step, split="train", **terms, usage_up=up["usage"], usage_down=down["usage"],
+                       perplexity_up=up["perplexity"], perplexity_down=down["perplexity"],
+                       steps_per_s=rate, lr=run.optimizer.param_groups[0]["lr"])
+        if run.step % tc.val_every == 0 or run.step == tc.steps:
+            if rt.is_main:
+                last_val = validate(run.model, run.val, rt.device)
+                logger.log(step=run.step, split="val", **last_val)
+                bar.write(f"step {run.step}: val MPJPE {last_val['mpjpe_mm']:.1f} mm "
+                          f"(world {last_val['mpjpe_world_mm']:.1f} mm), usage {usage:.0f}%")
+            rt.barrier()
+        if run.step % tc.ckpt_every == 0 or run.step == tc.steps:
+            save(run)
+    bar.close()
+    return last_val
+
+
+def train_vqvae(preset_name: str, data: str, out, steps: int | None = None, batch: int | None = None,
+                device: str = "cpu", resume: bool = False, cache_dir=None, augment: bool = True,
+                seed: int | None = None, progress: bool = True) -> dict:
+    """Train (or resume) a VQ-VAE run; returns the last validation metrics and paths."""
+    run = build(preset_name, data, out, steps, batch, device, resume, cache_dir, augment, seed)
+    try:
+        metrics = loop(run, progress)
+        weights = export(run)
+    finally:
+        L.teardown_runtime(run.rt)
+    return {"step": run.step, "weights": str(weights), **metrics, "model": run.model}
+
+
+def load_vqvae(run_dir, device: str | torch.device = "cpu") -> MotionVQVAE:
+    """The trained model of a run directory (vqvae.json + vqvae.safetensors), in eval mode."""
+    run_dir = Path(run_dir)
+    cfg_path = run_dir / "vqvae.json"
+    if not cfg_path.is_file():
+        raise MidgetError(f"{cfg_path}: no such file (is {run_dir} a finished VQ-VAE run?)")
+    try:
+        saved = json.loads(cfg_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise MidgetError(f"{cfg_path}: not valid JSON ({exc.msg})") from None
+    cfg = load_config(ModelConfig, saved, str(cfg_path))
+    model = MotionVQVAE(cfg.vqvae)
+    L.load_weights(model, run_dir / "vqvae.safetensors")
+    return model.to(device).eval()
