@@ -47,6 +47,7 @@ class HudState:
     paused: bool = False
     message: str = ""
     show_help: bool = False
+    hint: bool = True                # the "h  help" hint in the corner (off in videos: no keys)
 
 
 def beat_flash(phase: float, sharpness: float = 4.0) -> float:
@@ -192,7 +193,7 @@ class HudRenderer:
 
         if state.show_help:
             self._help(width, height, size)
-        else:
+        elif state.hint:
             self.text("h  help", margin, height - margin - line_height(size) - size // 2, size,
                       (1, 1, 1, 0.6))
         ctx.disable(moderngl.BLEND)

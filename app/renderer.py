@@ -13,6 +13,14 @@ when that is None, a floor that follows the lowest joint (drops at once, rises
 slowly, so jumps leave the ground). `Renderer.place` returns exactly the
 positions drawn, which `Camera.project` maps to pixels.
 
+Drawing is shaped for Mesa's CPU rasteriser (llvmpipe), where every fragment
+instruction counts: the floor is a disc whose fade into the background is
+computed per vertex, grid lines are two-pixel screen-space quads instead of
+per-pixel maths over the whole floor, the soft shadows are drawn at half
+resolution and multiplied into the floor only inside the rectangle they can
+reach, and video export reads frames back as RGBA into a reused buffer (a plain
+copy, no conversion).
+
 GLSL sources live in the `shaders` package (shaders/*.vert, *.frag) and are read
 through importlib.resources, so an installed wheel finds them too.
 """
@@ -40,7 +48,9 @@ PROGRAMS = {
     "bone": ("bone.vert", "lit.frag"),
     "joint": ("joint.vert", "lit.frag"),
     "floor": ("floor.vert", "floor.frag"),
+    "grid": ("grid.vert", "grid.frag"),
     "shadow": ("shadow.vert", "shadow.frag"),
+    "shade": ("shade.vert", "shade.frag"),
     "hud": ("hud.vert", "hud.frag"),
 }
 SHADER_FILES = tuple(sorted({f for pair in PROGRAMS.values() for f in pair}))
@@ -69,6 +79,9 @@ _SCALE = np.array([
 HEAD = 15
 LIGHT_DIR = np.array([-0.35, 0.8, 0.5]) / np.linalg.norm([-0.35, 0.8, 0.5])  # world, towards the light
 FEET_SHADOW = 0.12  # radius (m) of the contact shadow drawn between the ankles
+SHADOW_SOFT = 0.06  # blur radius (m) of a shadow lying on the floor, beyond the caster's radius
+SHADOW_SCALE = 2    # the shadows' light is drawn at 1/SHADOW_SCALE of the frame's resolution
+GRID_PIECES = 12    # pieces per grid line (the fade towards the floor's rim follows them)
 
 DEFAULT_PALETTE = (
     (1.0, 0.55, 0.15),   # orange
@@ -260,6 +273,36 @@ def sphere_mesh(rings: int = 6, segments: int = 10) -> tuple[np.ndarray, np.ndar
     return verts.reshape(-1, 3).astype("f4"), tris.astype("i4")
 
 
+def disc_mesh(segments: int = 64, fade_from: float = 0.55, rings: int = 9) -> tuple[np.ndarray, np.ndarray]:
+    """Unit disc in the xz plane as 2-D points (V, 2) and triangles (T, 3): a fan out to
+    radius `fade_from`, then `rings` rings out to 1, where the floor's colour fades."""
+    a = np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
+    radii = np.linspace(fade_from, 1.0, rings + 1)
+    ring_pts = radii[:, None, None] * np.stack([np.cos(a), np.sin(a)], -1)  # (R+1, S, 2)
+    verts = np.concatenate([np.zeros((1, 2)), ring_pts.reshape(-1, 2)]).astype("f4")
+    i = np.arange(segments)
+    k = (i + 1) % segments
+    fan = np.stack([np.zeros_like(i), 1 + k, 1 + i], -1)
+    base = 1 + segments * np.arange(rings)[:, None]            # first vertex of each inner ring
+    q0, q1 = base + i, base + k                                 # (R, S): this ring
+    q2, q3 = q1 + segments, q0 + segments                       # next ring out
+    quads = np.concatenate([np.stack([q0, q1, q2], -1), np.stack([q0, q2, q3], -1)], 1)
+    return verts, np.concatenate([fan, quads.reshape(-1, 3)]).astype("i4")
+
+
+def shadow_rect(casters: np.ndarray, blur: float) -> tuple[float, float, float, float]:
+    """Floor rectangle (x min, z min, x max, z max) that the shadows of `casters`
+    ((K, 7): a, b, radius) can darken: each footprint grown by its blur radius, as
+    shaders/shadow.vert draws it."""
+    height = np.maximum(np.minimum(casters[:, 1], casters[:, 4]), 0.0)
+    outer = casters[:, 6] + SHADOW_SOFT + blur * height + 0.01  # a centimetre to spare
+    xs = np.concatenate([casters[:, 0] - outer, casters[:, 3] - outer, casters[:, 0] + outer,
+                         casters[:, 3] + outer])
+    zs = np.concatenate([casters[:, 2] - outer, casters[:, 5] - outer, casters[:, 2] + outer,
+                         casters[:, 5] + outer])
+    return float(xs.min()), float(zs.min()), float(xs.max()), float(zs.max())
+
+
 # ----------------------------------------------------------------------------- shaders
 
 def shader_path(name: str):
@@ -315,7 +358,9 @@ class Renderer:
         self._samples = 0
         self._offscreen: list = []
         self._resolve: moderngl.Framebuffer | None = None
+        self._shadow_rect: tuple[float, float, float, float] | None = None
         self._build_static()
+        self._make_light_target()
         self._reserve(4)
 
     # -------------------------------------------------------------- setup
@@ -326,9 +371,25 @@ class Renderer:
         sph_v, sph_i = sphere_mesh()
         self._cyl = (ctx.buffer(cyl_v.tobytes()), ctx.buffer(cyl_i.tobytes()))
         self._sph = (ctx.buffer(sph_v.tobytes()), ctx.buffer(sph_i.tobytes()))
+        disc_v, disc_i = disc_mesh()
+        self._disc = (ctx.buffer(disc_v.tobytes()), ctx.buffer(disc_i.tobytes()))
         corners = np.array([-1, -1, 1, -1, -1, 1, 1, 1], dtype="f4")
         self._corners = ctx.buffer(corners.tobytes())
-        self._floor_vao = ctx.vertex_array(self.programs["floor"], [(self._corners, "2f", "in_corner")])
+        p = self.programs
+        self._floor_vao = ctx.vertex_array(p["floor"], [(self._disc[0], "2f", "in_pos")],
+                                           index_buffer=self._disc[1])
+        self._grid_vao = ctx.vertex_array(p["grid"], [(self._corners, "2f", "in_corner")])
+        self._shade_vao = ctx.vertex_array(p["shade"], [(self._corners, "2f", "in_corner")])
+        p["shade"]["u_light"].value = 0
+
+    def _make_light_target(self) -> None:
+        """The shadows' light: one channel at 1/SHADOW_SCALE of the frame's resolution,
+        blurred shapes only, so the many overlapping shadow quads cost a quarter."""
+        size = (max(-(-self.width // SHADOW_SCALE), 1), max(-(-self.height // SHADOW_SCALE), 1))
+        self._light = self.ctx.texture(size, 1)
+        self._light.filter = (moderngl.LINEAR, moderngl.LINEAR)
+        self._light.repeat_x = self._light.repeat_y = False
+        self._light_fbo = self.ctx.framebuffer([self._light])
 
     def _reserve(self, dancers: int) -> None:
         """Make the per-instance buffers hold at least `dancers` dancers."""
@@ -396,6 +457,9 @@ class Renderer:
                 if obj is not None:
                     obj.release()
             self._make_offscreen(width, height)
+        self._light_fbo.release()
+        self._light.release()
+        self._make_light_target()
 
     # -------------------------------------------------------------- scene
 
@@ -459,73 +523,112 @@ class Renderer:
             shadows.append(np.hstack([pos[7], pos[8], [FEET_SHADOW]])[None])
         self._n = n
         self._shadow_count = 0
+        self._shadow_rect = None
         if n:
             self._bone_buf.write(np.concatenate(bones).astype("f4").tobytes())
             self._joint_buf.write(np.concatenate(joints).astype("f4").tobytes())
             casters = np.concatenate(shadows)
             # A segment whose lower end is above the reach casts nothing: skip its quad.
-            casters = casters[np.minimum(casters[:, 1], casters[:, 4]) < st.shadow_reach]
+            low = np.minimum(casters[:, 1], casters[:, 4])
+            casters = casters[low < st.shadow_reach]
             self._shadow_count = len(casters)
             self._shadow_buf.write(casters.astype("f4").tobytes())
+            self._shadow_rect = shadow_rect(casters, st.shadow_blur)
 
     # -------------------------------------------------------------- drawing
 
     def draw(self, poses: Sequence[np.ndarray], colors=None, hud: HudState | None = None,
              offsets: Sequence[float] | None = None) -> list[np.ndarray]:
-        """Draw one frame of `poses` into this renderer's framebuffer; returns `place(poses)`."""
+        """Draw one frame of `poses` into this renderer's framebuffer; returns `place(poses)`.
+
+        Passes: the shadows' light into the half-resolution light target, then into
+        the frame the floor, its grid lines, the shadows multiplied over both, the
+        dancers and the HUD.
+        """
         placed = self.place(poses, offsets)
         self._fill_instances(placed, self.dancer_colors(len(placed), colors))
         cam = self.camera
         view, proj = cam.view(), cam.projection(self.width / self.height)
+        view_proj = _mat(proj @ view)
         ctx = self.ctx
+        ctx.disable(moderngl.BLEND | moderngl.CULL_FACE | moderngl.DEPTH_TEST)
+        shadows = self._draw_shadow_light(view_proj)
         self.framebuffer.use()
         ctx.viewport = (0, 0, self.width, self.height)
         ctx.clear(*self.style.background, 1.0, depth=1.0)
-        ctx.disable(moderngl.BLEND | moderngl.CULL_FACE | moderngl.DEPTH_TEST)
-        self._draw_shadows(view, proj)
-        self._draw_floor(view, proj)
+        self._draw_floor(view_proj)
+        if shadows:
+            self._shade_floor(view_proj)
         self._draw_dancers(view, proj)
         if hud is not None:
             self.hud.draw(hud, self.width, self.height)
         return placed
 
-    def _draw_shadows(self, view, proj) -> None:
-        """The light left by the dancers' blob shadows, into the alpha channel (MIN-blended)."""
-        ctx, st, cam = self.ctx, self.style, self.camera
-        casters = self._shadow_count
-        if not casters or st.shadow <= 0:
-            return
-        prog = self.programs["shadow"]
-        prog["u_view"].write(_mat(view))
-        prog["u_proj"].write(_mat(proj))
+    def _floor_uniforms(self, prog: moderngl.Program, view_proj: bytes) -> None:
+        st, cam = self.style, self.camera
+        prog["u_view_proj"].write(view_proj)
         prog["u_center"].value = (float(cam.target[0]), float(cam.target[2]))
         prog["u_half"].value = st.floor_half
+
+    def _draw_shadow_light(self, view_proj: bytes) -> bool:
+        """The light left by the dancers' blob shadows, into the light target (MIN-blended);
+        False when nothing casts a shadow."""
+        ctx, st = self.ctx, self.style
+        if not self._shadow_count or st.shadow <= 0:
+            return False
+        prog = self.programs["shadow"]
+        self._floor_uniforms(prog, view_proj)
         prog["u_blur"].value = st.shadow_blur
+        prog["u_soft"].value = SHADOW_SOFT
         prog["u_strength"].value = st.shadow
         prog["u_reach"].value = st.shadow_reach
+        self._light_fbo.use()
+        ctx.viewport = (0, 0, *self._light.size)
+        self._light_fbo.clear(1.0, 1.0, 1.0, 1.0)
         ctx.enable(moderngl.BLEND)
         ctx.blend_equation = moderngl.MIN
-        self.framebuffer.color_mask = (False, False, False, True)
-        self._shadow_vao.render(moderngl.TRIANGLE_STRIP, instances=casters)
-        self.framebuffer.color_mask = (True, True, True, True)
+        self._shadow_vao.render(moderngl.TRIANGLE_STRIP, instances=self._shadow_count)
         ctx.blend_equation = moderngl.FUNC_ADD
         ctx.disable(moderngl.BLEND)
+        return True
 
-    def _draw_floor(self, view, proj) -> None:
-        """The floor, multiplied by the light in the alpha channel, which it resets to 1."""
-        ctx, st, cam = self.ctx, self.style, self.camera
+    def _draw_floor(self, view_proj: bytes) -> None:
+        """The floor disc (writing depth), then its grid lines blended over it."""
+        ctx, st = self.ctx, self.style
         prog = self.programs["floor"]
-        prog["u_view"].write(_mat(view))
-        prog["u_proj"].write(_mat(proj))
-        prog["u_center"].value = (float(cam.target[0]), float(cam.target[2]))
-        prog["u_half"].value = st.floor_half
-        prog["u_cell"].value = st.grid_cell
+        self._floor_uniforms(prog, view_proj)
         prog["u_floor"].value = tuple(st.floor)
+        prog["u_background"].value = tuple(st.background)
+        ctx.enable(moderngl.DEPTH_TEST)
+        self._floor_vao.render(moderngl.TRIANGLES)
+        ctx.disable(moderngl.DEPTH_TEST)
+        if st.grid_cell <= 0:
+            return
+        lines = int(math.ceil(2.0 * st.floor_half / st.grid_cell)) + 1
+        prog = self.programs["grid"]
+        self._floor_uniforms(prog, view_proj)
+        prog["u_cell"].value = st.grid_cell
+        prog["u_lines"].value = lines
+        prog["u_pieces"].value = GRID_PIECES
+        prog["u_screen"].value = (float(self.width), float(self.height))
         prog["u_grid"].value = tuple(st.grid)
         prog["u_background"].value = tuple(st.background)
-        ctx.enable(moderngl.DEPTH_TEST | moderngl.BLEND)
-        ctx.blend_func = moderngl.DST_ALPHA, moderngl.ZERO, moderngl.ONE, moderngl.ZERO
-        self._floor_vao.render(moderngl.TRIANGLE_STRIP)
+        ctx.enable(moderngl.BLEND)
+        ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA, moderngl.ZERO, moderngl.ONE
+        self._grid_vao.render(moderngl.TRIANGLE_STRIP, instances=2 * lines * GRID_PIECES)
+        ctx.disable(moderngl.BLEND)
+
+    def _shade_floor(self, view_proj: bytes) -> None:
+        """Multiply the floor inside the shadows' reach by the light target."""
+        ctx = self.ctx
+        prog = self.programs["shade"]
+        prog["u_view_proj"].write(view_proj)
+        prog["u_rect"].value = self._shadow_rect
+        prog["u_screen"].value = (float(self.width), float(self.height))
+        self._light.use(0)
+        ctx.enable(moderngl.BLEND)
+        ctx.blend_func = moderngl.ZERO, moderngl.SRC_COLOR, moderngl.ZERO, moderngl.ONE
+        self._shade_vao.render(moderngl.TRIANGLE_STRIP)
         ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
         ctx.disable(moderngl.BLEND)
 
@@ -534,27 +637,37 @@ class Renderer:
             return
         light = view[:3, :3] @ LIGHT_DIR
         up = view[:3, :3] @ np.array([0.0, 1.0, 0.0])
+        view_b, proj_b = _mat(view), _mat(proj)
         self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
         for name, vao, count in (("bone", self._bone_vao, len(BONES)),
                                  ("joint", self._joint_vao, NUM_JOINTS)):
             prog = self.programs[name]
-            prog["u_view"].write(_mat(view))
-            prog["u_proj"].write(_mat(proj))
+            prog["u_view"].write(view_b)
+            prog["u_proj"].write(proj_b)
             prog["u_light_dir"].value = tuple(light)
             prog["u_up"].value = tuple(up)
             vao.render(moderngl.TRIANGLES, instances=self._n * count)
-        self.ctx.disable(moderngl.CULL_FACE)
+        self.ctx.disable(moderngl.CULL_FACE | moderngl.DEPTH_TEST)
 
     # -------------------------------------------------------------- output
 
+    def _source(self) -> moderngl.Framebuffer:
+        """The framebuffer holding the last frame (resolved when multisampled)."""
+        if self._resolve is None:
+            return self.framebuffer
+        self.ctx.copy_framebuffer(self._resolve, self.framebuffer)
+        return self._resolve
+
     def read_rgb(self) -> np.ndarray:
         """The last frame as (H, W, 3) uint8, first row = top of the image."""
-        fbo = self.framebuffer
-        if self._resolve is not None:
-            self.ctx.copy_framebuffer(self._resolve, self.framebuffer)
-            fbo = self._resolve
-        data = fbo.read(viewport=(0, 0, self.width, self.height), components=3, alignment=1)
+        data = self._source().read(viewport=(0, 0, self.width, self.height), components=3, alignment=1)
         return np.frombuffer(data, dtype=np.uint8).reshape(self.height, self.width, 3)[::-1].copy()
+
+    def read_rgba_into(self, buffer) -> None:
+        """Copy the last frame into `buffer` (writable, width * height * 4 bytes) as RGBA,
+        first row = BOTTOM of the image: the framebuffer's own layout, so the copy is a
+        plain memcpy (a video encoder flips it for free)."""
+        self._source().read_into(buffer, viewport=(0, 0, self.width, self.height), components=4)
 
     def release(self) -> None:
         """Free the GL objects (and the context when this renderer created it)."""
@@ -623,7 +736,6 @@ class Window:
         glfw.window_hint(glfw.OPENGL_FORWARD_COMPAT, True)
         glfw.window_hint(glfw.RESIZABLE, True)
         glfw.window_hint(glfw.SAMPLES, samples)
-        glfw.window_hint(glfw.ALPHA_BITS, 8)  # the shadow pass keeps its light in alpha
         self.handle = glfw.create_window(width, height, title, None, None)
         if not self.handle:
             msg = self._glfw_error("window creation failed")
@@ -783,10 +895,11 @@ def bench_render(seconds: float = 2.0, width: int = 1280, height: int = 720,
     """Print and return headless frames per second for each dancer count.
 
     "preview" draws a frame with the HUD and waits for the GPU (glFinish), as a
-    window would before swapping; "readback" also copies the frame to host memory,
-    as video export does. "cpu_ms" is the process CPU time (all threads, so Mesa's
-    llvmpipe rasteriser too) per preview frame: on a shared machine it says what a
-    frame costs when wall-clock fps are held down by other load.
+    window would before swapping; "readback" also copies the frame to host memory
+    the way video export does (RGBA into a preallocated buffer, `read_rgba_into`).
+    "cpu_ms" is the process CPU time (all threads, so Mesa's llvmpipe rasteriser
+    too) per preview frame: on a shared machine it says what a frame costs when
+    wall-clock fps are held down by other load.
     """
     motion = demo_motion()
     renderer = Renderer.headless(width, height, samples=samples)
@@ -809,13 +922,17 @@ def _frames_per_second(renderer: Renderer, motion: np.ndarray, n: int, seconds: 
                        readback: bool) -> tuple[float, float]:
     """(frames per second, process CPU ms per frame) over about `seconds`."""
     hud = HudState(bpm=120.0, latency_ms=20.0, load=0.3, dancers=n, temperature=1.0)
+    frame = bytearray(renderer.width * renderer.height * 4)
+    for i in range(3):  # warm up: Mesa compiles shader variants on first use
+        renderer.draw([motion[i]] * n, hud=hud)
+    renderer.ctx.finish()
     frames, start, cpu_start = 0, time.perf_counter(), time.process_time()
     while True:
         poses = [motion[(frames + 17 * i) % len(motion)] for i in range(n)]
         hud.beat_flash = (frames % 30) / 30.0
         renderer.draw(poses, hud=hud)
         if readback:
-            renderer.read_rgb()
+            renderer.read_rgba_into(frame)
         else:
             renderer.ctx.finish()
         frames += 1

@@ -1,7 +1,8 @@
 #version 330 core
 // Simple lighting for the dancer: ambient + hemisphere + one directional light,
 // a small specular highlight and a rim term that keeps silhouettes readable on
-// dark backgrounds.
+// dark backgrounds. The powers are written as products: the same values, and
+// much cheaper than pow() on a CPU rasteriser.
 
 in vec3 v_normal;
 in vec3 v_view_pos;
@@ -18,8 +19,10 @@ void main() {
     float diffuse = max(dot(n, u_light_dir), 0.0);
     float hemi = 0.5 + 0.5 * dot(n, u_up);
     vec3 h = normalize(u_light_dir + v);
-    float spec = pow(max(dot(n, h), 0.0), 32.0);
-    float rim = pow(1.0 - max(dot(n, v), 0.0), 3.0);
-    vec3 color = v_color * (0.22 + 0.18 * hemi + 0.6 * diffuse + 0.25 * rim) + vec3(0.1 * spec);
+    float s = max(dot(n, h), 0.0);
+    s *= s; s *= s; s *= s; s *= s; s *= s;  // ^32
+    float e = 1.0 - max(dot(n, v), 0.0);
+    float rim = e * e * e;
+    vec3 color = v_color * (0.22 + 0.18 * hemi + 0.6 * diffuse + 0.25 * rim) + vec3(0.1 * s);
     f_color = vec4(min(color, vec3(1.0)), 1.0);
 }

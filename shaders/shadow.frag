@@ -1,9 +1,9 @@
 #version 330 core
-// Light left at this floor point, written to the alpha channel only: the shadow
-// darkness falls off smoothly with the distance from the segment's footprint and
-// with the segment's height, and fades out with the floor towards its edge.
+// Light left at this floor point, into the (half resolution) light target: the
+// shadow darkness falls off smoothly with the distance from the segment's footprint
+// and with the segment's height, and fades out with the floor towards its edge.
 // Blended with MIN, so overlapping blobs never darken more than the darkest one;
-// the floor drawn next is multiplied by this alpha.
+// shade.frag then multiplies the floor by this light.
 
 in vec2 v_xz;
 flat in vec2 v_a;
@@ -26,5 +26,5 @@ void main() {
     float falloff = 1.0 - smoothstep(v_inner, v_outer, d);
     float lift = clamp(1.0 - v_height / u_reach, 0.0, 1.0);
     float floor_left = 1.0 - smoothstep(0.55, 1.0, length(v_xz - u_center) / u_half);
-    f_light = vec4(0.0, 0.0, 0.0, 1.0 - u_strength * falloff * lift * floor_left);
+    f_light = vec4(1.0 - u_strength * falloff * lift * floor_left);
 }

@@ -8,9 +8,9 @@ in vec3 in_a;
 in vec3 in_b;
 in float in_radius;
 
-uniform mat4 u_view;
-uniform mat4 u_proj;
+uniform mat4 u_view_proj;
 uniform float u_blur;  // blur radius growth per metre of height
+uniform float u_soft;  // blur radius of a segment lying on the floor, beyond its own radius
 
 out vec2 v_xz;
 flat out vec2 v_a;
@@ -23,7 +23,7 @@ void main() {
     vec2 a = in_a.xz;
     vec2 b = in_b.xz;
     float height = max(min(in_a.y, in_b.y), 0.0);
-    float outer = in_radius + 0.06 + u_blur * height;
+    float outer = in_radius + u_soft + u_blur * height;
     vec2 along = b - a;
     float len = length(along);
     vec2 dir = len > 1e-6 ? along / len : vec2(1.0, 0.0);
@@ -35,5 +35,5 @@ void main() {
     v_inner = 0.5 * in_radius;
     v_outer = outer;
     v_height = height;
-    gl_Position = u_proj * u_view * vec4(v_xz.x, 0.0, v_xz.y, 1.0);
+    gl_Position = u_view_proj * vec4(v_xz.x, 0.0, v_xz.y, 1.0);
 }
