@@ -45,9 +45,18 @@ def _render(args) -> int:
     return 0
 
 
+def _gpt(args) -> int:
+    from midget.models.bench import bench_gpt
+
+    bench_gpt(threads=args.threads)
+    return 0
+
+
 # name -> (description, function(args) -> int)
 TARGETS = {
     "frontend": ("causal music frontend: cost per second of audio, beat flag latency", _frontend),
+    "gpt": ("one generation step (features + extractor + GPT + decode), cache vs recompute, "
+            "tiny/small/paper with random weights", _gpt),
     "render": ("preview frames per second at 1280x720, 1 and 4 dancers, headless", _render),
 }
 
@@ -60,6 +69,7 @@ def register(sub) -> None:
     p.add_argument("target", choices=[*TARGETS, "all"], help="what to measure")
     p.add_argument("--seconds", type=float, default=60.0, help="audio length for the frontend target")
     p.add_argument("--json", action="store_true", help="print raw results as JSON lines")
+    p.add_argument("--threads", type=int, default=1, help="torch threads for the gpt target (default 1)")
     p.set_defaults(func=run)
 
 

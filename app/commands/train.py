@@ -11,8 +11,9 @@ import argparse
 from midget.config import PRESETS
 
 
-def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", choices=list(PRESETS), default="small", help="model size (default: small)")
+def _common(p: argparse.ArgumentParser, preset: bool = True) -> None:
+    if preset:
+        p.add_argument("--preset", choices=list(PRESETS), default="small", help="model size (default: small)")
     p.add_argument("--data", required=True, metavar="SOURCE",
                    help="synthetic (built-in corpus, generated into the cache once; "
                         "synthetic:COUNTxSECONDS sets its size), aistpp:PATH, or an AIST++-layout DIR")
@@ -40,12 +41,36 @@ def register(sub) -> None:
     vq.add_argument("--no-augment", action="store_true", help="no mirror/rotation augmentation")
     vq.set_defaults(func=run_vqvae)
 
+    gpt = stages.add_parser("gpt", help="stage 2: music extractor + cross-conditional GPT (beat-align loss)",
+                            description="Train the music extractor and the GPT over a frozen stage-1 VQ-VAE; "
+                            "writes RUN_DIR/bundle, a complete model for generate, render and live. "
+                            "The preset comes from the VQ-VAE run.")
+    _common(gpt, preset=False)
+    gpt.add_argument("--vqvae", required=True, metavar="RUN_DIR", help="a finished `train vqvae` run directory")
+    _stage2(gpt)
+    gpt.set_defaults(func=run_gpt)
+
+    both = stages.add_parser("all", help="both stages: vqvae into OUT/vqvae, then gpt into OUT/gpt",
+                             description="Train stage 1 then stage 2; the model ends up in OUT/gpt/bundle.")
+    _common(both)
+    both.add_argument("--vqvae-steps", type=int, default=None, help="stage-1 steps (default: the preset's)")
+    both.add_argument("--no-augment", action="store_true", help="no mirror/rotation augmentation")
+    _stage2(both)
+    both.set_defaults(func=run_all)
+
+
+def _stage2(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--lookahead", type=int, choices=(0, 1), default=0,
+                   help="0: code t hears music up to chunk t-1 (live default); 1: its own chunk (the paper)")
+    p.add_argument("--beat-weight", type=float, default=None,
+                   help="weight of the beat-align loss (default: the preset's; 0 turns it off)")
+
 
 def _check(args) -> None:
     from midget.errors import MidgetError
 
-    for name in ("steps", "batch"):
-        value = getattr(args, name)
+    for name in ("steps", "batch", "vqvae_steps"):
+        value = getattr(args, name, None)
         if value is not None and value < 1:
             raise MidgetError(f"--{name} must be at least 1, got {value}")
 
@@ -60,4 +85,46 @@ def run_vqvae(args) -> int:
     if "mpjpe_mm" in result:
         print(f"step {result['step']}: val MPJPE {result['mpjpe_mm']:.1f} mm "
               f"(world {result['mpjpe_world_mm']:.1f} mm); model {result['weights']}")
+    return 0
+
+
+def run_gpt(args) -> int:
+    from midget.train.gpt import train_gpt
+
+    _check(args)
+    if args.beat_weight is not None and args.beat_weight < 0:
+        from midget.errors import MidgetError
+        raise MidgetError(f"--beat-weight must be 0 or more, got {args.beat_weight}")
+    r = train_gpt(args.vqvae, args.data, args.out, lookahead=args.lookahead, steps=args.steps,
+                  batch=args.batch, device=args.device, resume=args.resume, cache_dir=args.cache,
+                  seed=args.seed, beat_weight=args.beat_weight, progress=not args.no_progress)
+    ba = f", BA {r['ba']:.3f}" if "ba" in r else ""
+    print(f"step {r['step']}: val CE {r.get('ce_up', float('nan')):.3f}/{r.get('ce_down', float('nan')):.3f}{ba}; "
+          f"bundle {r['bundle']}")
+    return 0
+
+
+def run_all(args) -> int:
+    from pathlib import Path
+
+    from midget.train.gpt import train_gpt
+    from midget.train.vqvae import train_vqvae
+
+    _check(args)
+    out = Path(args.out)
+    vq_dir = out / "vqvae"
+    if not (args.resume and (vq_dir / "vqvae.json").is_file()):
+        r = train_vqvae(args.preset, args.data, vq_dir, steps=args.vqvae_steps, batch=args.batch,
+                        device=args.device, resume=args.resume and (vq_dir / "checkpoints").is_dir(),
+                        cache_dir=args.cache, augment=not args.no_augment, seed=args.seed,
+                        progress=not args.no_progress)
+        print(f"stage 1: val MPJPE {r.get('mpjpe_mm', float('nan')):.1f} mm")
+    gpt_dir = out / "gpt"
+    r = train_gpt(vq_dir, args.data, gpt_dir, lookahead=args.lookahead, steps=args.steps, batch=args.batch,
+                  device=args.device, resume=args.resume and (gpt_dir / "checkpoints").is_dir(),
+                  cache_dir=args.cache, seed=args.seed, beat_weight=args.beat_weight,
+                  progress=not args.no_progress)
+    ba = f", BA {r['ba']:.3f}" if "ba" in r else ""
+    print(f"stage 2: val CE {r.get('ce_up', float('nan')):.3f}/{r.get('ce_down', float('nan')):.3f}{ba}; "
+          f"bundle {r['bundle']}")
     return 0

@@ -1,0 +1,64 @@
+"""`midget generate SONG -o OUT`: a dance for a song file, offline (the streaming path)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from midget.errors import MidgetError
+
+
+def add_generation_args(p) -> None:
+    """Options shared by generate, render and live."""
+    p.add_argument("--bundle", default="default", help="model: a shipped name or a bundle directory (default: default)")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the first dancer (dancer k uses seed + k)")
+    p.add_argument("--temperature", type=float, default=1.0, help="sampling temperature (0 = greedy)")
+    p.add_argument("--top-k", type=int, default=None, help="sample only among the k most likely codes")
+    p.add_argument("--dancers", type=int, default=1, help="number of dancers (one batched model call)")
+
+
+def check_generation_args(args) -> None:
+    if args.seed < 0:
+        raise MidgetError(f"--seed must be 0 or more, got {args.seed}")
+    if args.temperature < 0:
+        raise MidgetError(f"--temperature must be 0 or more, got {args.temperature}")
+    if args.top_k is not None and args.top_k < 1:
+        raise MidgetError(f"--top-k must be at least 1, got {args.top_k}")
+    if not 1 <= args.dancers <= 64:
+        raise MidgetError(f"--dancers must be 1 to 64, got {args.dancers}")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("generate", help="generate a dance for a song file",
+                       description="Generate a dance for a song (wav/flac/ogg/mp3) and write it as "
+                       ".npz (joints, codes), .bvh (SMPL skeleton) or .pkl (AIST++ layout). With several "
+                       "dancers, .bvh/.pkl outputs get one file per dancer (OUT_0.bvh, OUT_1.bvh, ...).")
+    p.add_argument("song", help="audio file")
+    p.add_argument("-o", "--output", required=True, help="OUT.npz, OUT.bvh or OUT.pkl")
+    add_generation_args(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from midget.bundle import load_bundle
+    from midget.export import save_motion
+    from midget.generate import generate
+    from midget.motion import Motion
+
+    check_generation_args(args)
+    out = Path(args.output)
+    if out.suffix.lower() not in (".npz", ".bvh", ".pkl"):
+        raise MidgetError(f"{out}: unknown motion format {out.suffix or '(none)'!r}; use .npz, .bvh or .pkl")
+    if not out.parent.is_dir():
+        raise MidgetError(f"{out.parent}: output directory does not exist")
+    bundle = load_bundle(args.bundle)
+    motion = generate(bundle, args.song, seed=args.seed, temperature=args.temperature,
+                      top_k=args.top_k, dancers=args.dancers)
+    if args.dancers == 1 or out.suffix.lower() == ".npz":
+        paths = [save_motion(out, motion)]
+    else:
+        paths = [save_motion(out.with_name(f"{out.stem}_{k}{out.suffix}"),
+                             Motion(motion.joints[k], motion.fps, motion.codes_up[k], motion.codes_down[k]))
+                 for k in range(args.dancers)]
+    for p in paths:
+        print(f"wrote {p}: {motion.frames} frames at 60 fps ({motion.seconds:.1f} s), bundle {bundle.name}")
+    return 0

@@ -1,0 +1,244 @@
+"""The live engine: audio source -> DanceSession -> timeline, scheduled by the audio clock.
+
+Threads. The source's audio callback only copies into its ring buffer. One worker
+thread drains the ring into the `DanceSession` and writes each pose chunk into the
+`Timeline`, keyed by motion frame (60 per second of audio). The render loop (another
+thread, or the main one) asks `pose_at(audio_time)` and never waits for generation.
+
+Clock. Everything is timed by samples received (`source.clock_samples`): the
+timeline is indexed by audio frames, the renderer's "now" is the audio clock minus a
+fixed display delay, so wall-clock jitter in generation never moves the dance against
+the music. If generation falls behind (more than `max_backlog_s` of audio waiting in
+the ring), the session catches up by generating only the newest chunk of the backlog
+and counting the skipped ones (`dropped`); the timeline holds the last pose over the
+gap. Nothing ever blocks the audio callback or the render loop.
+
+Virtual time. `run_virtual()` pulls the source block by block with no device and no
+clock, as fast as the CPU allows; the timeline then equals offline `generate()` of the
+same audio and seed (the test of the one-path invariant).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from midget.audio.features import bpm_of
+from midget.bundle import Bundle
+from midget.config import CODE_FRAMES, FPS
+from midget.generate import DanceSession, PoseChunk
+
+
+class Timeline:
+    """The newest `seconds` of generated frames per dancer, keyed by motion frame index.
+
+    Bounded ring storage (constant memory for sessions of any length). Gaps (dropped
+    chunks) are filled by holding the last pose, so every frame up to `end` is defined.
+    """
+
+    def __init__(self, dancers: int, seconds: float = 20.0):
+        self.cap = int(seconds * FPS)
+        self.frames = np.zeros((self.cap, dancers, 24, 3), np.float32)
+        self.end = 0                     # one past the newest frame written
+        self.lock = threading.Lock()
+
+    @property
+    def dancers(self) -> int:
+        return self.frames.shape[1]
+
+    def add(self, chunk: PoseChunk) -> None:
+        start = chunk.start_frame
+        data = np.swapaxes(chunk.joints, 0, 1)           # (8, N, 24, 3)
+        with self.lock:
+            if start > self.end and self.end > 0:         # hold the last pose over a gap
+                last = self.frames[(self.end - 1) % self.cap].copy()
+                for f in range(self.end, start):
+                    self.frames[f % self.cap] = last
+            idx = np.arange(start, start + len(data)) % self.cap
+            self.frames[idx] = data
+            self.end = max(self.end, start + len(data))
+
+    def pose_at(self, frame: float) -> np.ndarray | None:
+        """(N, 24, 3) at a fractional frame, linearly interpolated; clamped to what exists
+        (the newest frame is held when asked for the future). None before any frame."""
+        with self.lock:
+            if self.end == 0:
+                return None
+            lo_limit = max(0, self.end - self.cap)
+            f = min(max(frame, lo_limit), self.end - 1)
+            i = int(np.floor(f))
+            w = f - i
+            a = self.frames[i % self.cap]
+            if w == 0 or i + 1 >= self.end:
+                return a.copy()
+            return (1 - w) * a + w * self.frames[(i + 1) % self.cap]
+
+    def window(self, start: int, stop: int) -> np.ndarray:
+        """Frames [start, stop) as (N, T, 24, 3) (they must still be in the ring)."""
+        with self.lock:
+            idx = np.arange(start, stop) % self.cap
+            return np.swapaxes(self.frames[idx], 0, 1).copy()
+
+
+@dataclass
+class EngineStats:
+    steps: int = 0
+    dropped: int = 0
+    step_ms_p50: float = 0.0
+    step_ms_p99: float = 0.0
+    latency_ms_p50: float = 0.0
+    latency_ms_p99: float = 0.0
+    load: float = 0.0             # step time / chunk duration (133 ms)
+    bpm: float = 0.0
+    beat_phase: float = 0.0       # 0..1 since the last beat
+    beat: bool = False            # a beat flag in the newest chunk
+    overflows: int = 0
+    ring_dropped: int = 0
+    errors: int = 0
+    last_error: str = ""
+
+
+class Engine:
+    """Runs a DanceSession on a source in a worker thread (or in virtual time)."""
+
+    def __init__(self, bundle: Bundle, source, dancers: int = 1, seed: int = 0,
+                 temperature: float = 1.0, top_k: int | None = None,
+                 display_delay_s: float | None = None, max_backlog_s: float = 0.25,
+                 on_chunk=None):
+        self.bundle, self.source = bundle, source
+        self.session = DanceSession(bundle, seed=seed, temperature=temperature, top_k=top_k,
+                                    dancers=dancers)
+        self.timeline = Timeline(dancers)
+        chunk_s = CODE_FRAMES / FPS
+        # lookahead 0: chunk t is computed when its audio starts; show it after a margin
+        # for the step itself. lookahead 1: it needs its own audio first (+1 chunk).
+        self.display_delay_s = (display_delay_s if display_delay_s is not None
+                                else 0.04 + chunk_s * self.session.lookahead)
+        self.max_backlog = int(max_backlog_s * source.samplerate)
+        self.on_chunk = on_chunk          # e.g. the recorder: called with (chunk, audio block)
+        self.paused = False
+        self.stats = EngineStats()
+        self._step_ms: deque = deque(maxlen=512)
+        self._lat_ms: deque = deque(maxlen=512)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()     # session changes (controls) vs. the worker
+
+    # ------------------------------------------------------------------ processing
+
+    def process(self, samples: np.ndarray, arrived: float | None = None) -> list[PoseChunk]:
+        """Feed one block read from the ring; returns the chunks it produced."""
+        behind = self.source.ring.available() > self.max_backlog
+        t0 = time.perf_counter()
+        with self._lock:
+            if self.paused:
+                self.session.frontend.push(samples, self.source.samplerate)  # keep the beat tracker fed
+                chunks = []
+            else:
+                chunks = self.session.push(samples, self.source.samplerate, catch_up=behind)
+        dt = (time.perf_counter() - t0) * 1000
+        for c in chunks:
+            self.timeline.add(c)
+        if chunks:
+            self._step_ms.append(dt / len(chunks))
+            if arrived is not None:
+                self._lat_ms.append((time.perf_counter() - arrived) * 1000)
+        if self.on_chunk is not None:
+            self.on_chunk(chunks, samples)
+        self._update_stats(bool(chunks))
+        return chunks
+
+    def _update_stats(self, stepped: bool) -> None:
+        s, sess = self.stats, self.session
+        s.dropped = sess.dropped
+        s.overflows = self.source.stats.overflows
+        s.ring_dropped = self.source.ring.dropped
+        if stepped:
+            s.steps += 1
+            steps = np.fromiter(self._step_ms, float)
+            s.step_ms_p50, s.step_ms_p99 = np.percentile(steps, [50, 99])
+            s.load = s.step_ms_p50 / (CODE_FRAMES / FPS * 1000)
+            if self._lat_ms:
+                lat = np.fromiter(self._lat_ms, float)
+                s.latency_ms_p50, s.latency_ms_p99 = np.percentile(lat, [50, 99])
+        f = sess.last_frame
+        if f is not None:
+            fe = sess.frontend
+            col = {n: i for i, n in enumerate(fe.names)}
+            s.bpm = float(bpm_of(f[col["tempo"]]))
+            s.beat_phase = float(np.arctan2(f[col["beat_sin"]], f[col["beat_cos"]]) / (2 * np.pi)) % 1.0
+            s.beat = bool(f[col["beat"]] > 0)
+
+    def run_virtual(self, block: int | None = None) -> None:
+        """Drain the whole source in virtual time (no device, no clock)."""
+        while not self.source.finished:
+            mono = self.source.read_virtual(block)
+            _, samples = self.source.ring.read()
+            if len(samples):
+                self.process(samples)
+        with self._lock:
+            for c in self.session.flush():
+                self.timeline.add(c)
+
+    def _work(self) -> None:
+        while not self._stop.is_set():
+            if self.source.ring.available() == 0:
+                if self.source.finished:
+                    break
+                self._stop.wait(0.002)
+                continue
+            arrived = self.source.ring.last_write
+            _, samples = self.source.ring.read()
+            try:
+                self.process(samples, arrived)
+            except Exception as exc:  # the show goes on: a new dance from the seed pose
+                self.stats.errors += 1
+                self.stats.last_error = f"{type(exc).__name__}: {exc}"
+                with self._lock:
+                    self.session.new_dance(self.session.seed + 1)
+
+    # ------------------------------------------------------------------ control
+
+    def start(self) -> None:
+        self.source.start()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._work, name="engine", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        self.source.stop()
+
+    @property
+    def audio_time(self) -> float:
+        """Seconds of audio received: the clock."""
+        return self.source.clock_samples / self.source.samplerate
+
+    def display_time(self) -> float:
+        return self.audio_time - self.display_delay_s
+
+    def pose_now(self) -> np.ndarray | None:
+        """(N, 24, 3) for the renderer: the pose at the audio clock minus the display delay."""
+        return self.timeline.pose_at(self.display_time() * FPS)
+
+    def toggle_pause(self) -> None:
+        self.paused = not self.paused
+
+    def new_seed(self) -> None:
+        with self._lock:
+            self.session.new_dance(self.session.seed + 1)
+
+    def set_temperature(self, t: float) -> None:
+        self.session.temperature = max(0.0, float(t))
+
+    def set_dancers(self, n: int) -> None:
+        with self._lock:
+            self.session.new_dance(dancers=n)
+            self.timeline = Timeline(n)

@@ -1,0 +1,121 @@
+"""Paired motion + music windows for the GPT stage.
+
+For every sequence of a split: the motion (raw features, `midget.data.windows`), the
+music frontend's features of its music file (60 fps, the same frames as the motion,
+both starting at t = 0) and a music-beat target per frame for the beat-align loss.
+
+Music features are what the live frontend computes (`MusicFrontend.extract`), cached
+as ``.npy`` per music file and feature config (the cache key hashes the config), so a
+corpus is analysed once. The beat target is the distance-to-nearest-beat Gaussian
+``exp(-d^2 / (2 sigma^2))`` (sigma = 2 frames), from the ground-truth beats of
+``beats/NAME.json`` when the dataset has them (the synthetic corpus), else from the
+frontend's beat flags (what a live session would hear).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from midget.audio.features import BEAT_FLAG, MusicFrontend, column
+from midget.config import FeatureConfig
+from midget.data import windows as W
+from midget.data.aistpp import AISTDataset
+from midget.errors import MidgetError
+from midget.metrics.beats import beat_frames_from_flags, load_beats_json
+
+BEAT_TARGET_SIGMA = 2.0  # frames
+
+
+def config_key(cfg: FeatureConfig) -> str:
+    return hashlib.sha256(json.dumps(cfg.__dict__, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def music_features(wav: Path, cfg: FeatureConfig, cache_dir: Path) -> np.ndarray:
+    """(T, D) frontend features of a music file, cached under cache_dir."""
+    cache = Path(cache_dir) / f"{wav.stem}.{config_key(cfg)}.npy"
+    if cache.is_file():
+        return np.load(cache, allow_pickle=False)
+    feats = MusicFrontend(cfg).extract(wav)
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    tmp = cache.with_suffix(".tmp.npy")
+    np.save(tmp, feats)
+    tmp.replace(cache)
+    return feats
+
+
+def beat_target(beat_frames: np.ndarray, n: int, sigma: float = BEAT_TARGET_SIGMA) -> np.ndarray:
+    """(n,) in [0, 1]: exp(-d^2 / (2 sigma^2)), d = frames to the nearest beat (0 with no beats)."""
+    if len(beat_frames) == 0:
+        return np.zeros(n, np.float32)
+    t = np.arange(n)[:, None]
+    d = np.abs(t - np.asarray(beat_frames, np.float64)[None]).min(1)
+    return np.exp(-d ** 2 / (2 * sigma ** 2)).astype(np.float32)
+
+
+class PairedWindows:
+    """Windows of (motion raw features, music features, beat target) over one split."""
+
+    def __init__(self, raws, feats, beats, names, window: int, stride: int, where: str):
+        self.motion = W.MotionWindows(raws, names, window, stride, where)
+        self.feats = [torch.as_tensor(f, dtype=torch.float32) for f in feats]
+        self.beats = [torch.as_tensor(b, dtype=torch.float32) for b in beats]
+        self.window = window
+
+    def __len__(self) -> int:
+        return len(self.motion)
+
+    def feature_stats(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-dimension mean/std of the music features over every frame of the split."""
+        allf = torch.cat(self.feats).double()
+        return allf.mean(0).float(), allf.std(0, unbiased=False).clamp_min(W.STD_FLOOR).float()
+
+    def _get(self, ks) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        raws, feats, beats = [], [], []
+        for k in ks:
+            i, s = self.motion.index[int(k)]
+            raws.append(self.motion.raws[i][s:s + self.window])
+            feats.append(self.feats[i][s:s + self.window])
+            beats.append(self.beats[i][s:s + self.window])
+        return torch.stack(raws), torch.stack(feats), torch.stack(beats)
+
+    def sample(self, batch: int, generator: torch.Generator, augmentation: bool = True):
+        """Random (raw (B, W, 24, 3), feats (B, W, D), beats (B, W)); the motion augmented
+        by mirror/rotation (the music stays: a mirrored dance fits the same song)."""
+        ks = torch.randint(len(self), (batch,), generator=generator)
+        raw, feats, beats = self._get(ks)
+        if augmentation:
+            raw = W.augment(raw, generator)
+        return raw, feats, beats
+
+    def batches(self, batch: int):
+        for i in range(0, len(self), batch):
+            yield self._get(range(i, min(i + batch, len(self))))
+
+
+def load_paired(root, split: str, window: int, stride: int, cfg: FeatureConfig,
+                cache_dir: Path | None = None) -> PairedWindows:
+    """Paired windows of a split; music features cached in cache_dir (default root/features)."""
+    ds = AISTDataset(root)
+    names = ds.names(split)
+    if not names:
+        raise MidgetError(f"{Path(root) / 'splits' / f'crossmodal_{split}.txt'}: the {split} split is empty")
+    cache = Path(cache_dir) if cache_dir else Path(root) / "features"
+    beat_col = column(cfg, BEAT_FLAG)
+    raws, feats, beats = [], [], []
+    for name in names:
+        seq = ds.load(name, require_music=True)
+        f = music_features(seq.music_path, cfg, cache)
+        n = min(len(f), len(seq.joints))
+        if seq.beats_path is not None:
+            frames = load_beats_json(seq.beats_path)
+        else:
+            frames = beat_frames_from_flags(f[:, beat_col])
+        raws.append(W.joints_to_raw(torch.as_tensor(seq.joints[:n], dtype=torch.float64)).float())
+        feats.append(f[:n])
+        beats.append(beat_target(frames, n))
+    return PairedWindows(raws, feats, beats, names, window, stride, f"{root} ({split} split)")

@@ -1,0 +1,211 @@
+"""DanceSession: the one generation path, for live streams and whole files alike.
+
+Audio goes in block by block (`push`); the causal music frontend turns it into 60 fps
+feature frames; every 8 frames (one chunk, 133 ms) the music extractor emits a music
+token; the GPT, with its KV cache, samples the next upper/lower code pair per dancer;
+the VQ-VAE's streaming decoder turns the pair into 8 new frames of joints.
+
+Chunk timing. Chunk t covers motion frames [8t, 8t + 8), i.e. audio time
+[8t / 60, (8t + 8) / 60) s. Chunk 0 is the seed pair (a standing pose, or codes the
+caller gives), emitted on the first push. Chunk t >= 1 is sampled from the codes of
+chunk t - 1 and the music token of chunk t - 1 + lookahead:
+- lookahead 0 (live default): chunk t is ready as soon as chunk t - 1's audio has
+  arrived, i.e. when its own audio starts, so it can be shown while it plays;
+- lookahead 1 (the paper): chunk t waits for its own audio, one chunk (133 ms) later.
+The lookahead is the GPT's trained setting (`GPTConfig.lookahead_codes`).
+
+`generate(bundle, song)` is this session fed the whole file: streaming the same audio
+in blocks of any size yields the same chunks, bit for bit on CPU, because every step
+runs the same operations on the same inputs whatever the block boundaries.
+
+Dancers share one batched GPT and decoder call; each has its own sampling generator
+(seed + k), so dancer k's dance does not depend on how many dancers run beside it only
+through sampling (they all hear the same music).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from midget import skeleton as sk
+from midget.audio.features import MusicFrontend
+from midget.bundle import Bundle
+from midget.config import CODE_FRAMES
+from midget.errors import MidgetError
+from midget.motion import Motion
+
+
+@dataclass
+class PoseChunk:
+    index: int                 # chunk number t
+    joints: np.ndarray         # (N, 8, 24, 3) float32, metres, y-up
+    codes_up: np.ndarray       # (N,) int64
+    codes_down: np.ndarray     # (N,)
+
+    @property
+    def start_frame(self) -> int:
+        return self.index * CODE_FRAMES
+
+
+def standing_pose(frames: int = CODE_FRAMES) -> np.ndarray:
+    """A relaxed standing pose (arms down, feet on y = 0), (frames, 24, 3)."""
+    aa = np.zeros((24, 3))
+    aa[16] = [0, 0, -1.2]   # left shoulder: arm down
+    aa[17] = [0, 0, 1.2]    # right shoulder
+    joints = sk.fk_np(aa[None])[0]
+    joints[:, 1] -= joints[:, 1].min()
+    return np.repeat(joints[None], frames, 0).astype(np.float32)
+
+
+class DanceSession:
+    """Streaming music-to-dance for N dancers; see the module docstring."""
+
+    def __init__(self, bundle: Bundle, seed: int = 0, temperature: float = 1.0,
+                 top_k: int | None = None, lookahead: int | None = None, dancers: int = 1,
+                 seed_joints: np.ndarray | None = None):
+        if dancers < 1:
+            raise MidgetError(f"dancers must be at least 1, got {dancers}")
+        if lookahead is not None and lookahead != bundle.cfg.gpt.lookahead_codes:
+            raise MidgetError(f"bundle {bundle.name} was trained with lookahead_codes="
+                              f"{bundle.cfg.gpt.lookahead_codes}; lookahead {lookahead} needs a bundle trained for it")
+        self.bundle = bundle
+        self.n = dancers
+        self.seed = seed
+        self.temperature, self.top_k = float(temperature), top_k
+        self.lookahead = bundle.cfg.gpt.lookahead_codes
+        self.device = next(bundle.gpt.parameters()).device
+        self.frontend = MusicFrontend(bundle.cfg.features)
+        self.feat_mean = bundle.stats["feat_mean"].to(self.device, torch.float32)
+        self.feat_std = bundle.stats["feat_std"].to(self.device, torch.float32)
+        self.seed_joints = standing_pose() if seed_joints is None else np.asarray(seed_joints, np.float32)
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+
+    @torch.inference_mode()
+    def reset(self, seed: int | None = None) -> None:
+        """Start over (a new stream from frame 0), optionally with a new seed."""
+        b = self.bundle
+        self.frontend.reset()
+        self.music_state = b.music.init_state(1, device=self.device)
+        self.pending = np.zeros((0, self.frontend.dim), np.float32)  # frames not yet a whole chunk
+        self.tokens = 0                # music tokens produced
+        self.next_chunk = 0            # index of the next chunk to emit
+        self.dropped = 0               # chunks skipped to catch up
+        self.last_frame = None         # the newest feature frame (HUD: tempo, beat)
+        self.new_dance(seed)
+
+    @torch.inference_mode()
+    def new_dance(self, seed: int | None = None, dancers: int | None = None) -> None:
+        """A fresh dance from the seed pose, keeping the audio stream (frontend, music
+        extractor, chunk clock): new seed, optionally a new number of dancers."""
+        if seed is not None:
+            self.seed = seed
+        if dancers is not None:
+            if dancers < 1:
+                raise MidgetError(f"dancers must be at least 1, got {dancers}")
+            self.n = dancers
+        b, n = self.bundle, self.n
+        self.generators = [torch.Generator(device="cpu").manual_seed(self.seed + k) for k in range(n)]
+        self.cache = b.gpt.init_cache(n)
+        self.dec_state = b.vqvae.decoder_state(n)
+        seed_pose = torch.as_tensor(self.seed_joints[None], device=self.device)
+        up, down = b.vqvae.encode_joints(seed_pose)                   # (1, 1)
+        self.prev_up = up[:, 0].expand(n).clone()                     # (N,)
+        self.prev_down = down[:, 0].expand(n).clone()
+
+    # ------------------------------------------------------------------ steps
+
+    def _sample(self, logits: torch.Tensor) -> torch.Tensor:
+        """(N, K) logits -> (N,) codes: greedy at temperature 0, else top-k sampling."""
+        if self.temperature <= 0:
+            return logits.argmax(-1)
+        logits = logits.float() / self.temperature
+        if self.top_k:
+            kth = torch.topk(logits, min(self.top_k, logits.shape[-1]), dim=-1).values[:, -1:]
+            logits = logits.masked_fill(logits < kth, float("-inf"))
+        probs = torch.softmax(logits, -1).cpu()
+        return torch.cat([torch.multinomial(probs[k:k + 1], 1, generator=g)[0]
+                          for k, g in enumerate(self.generators)]).to(logits.device)
+
+    def _emit(self, up: torch.Tensor, down: torch.Tensor) -> PoseChunk:
+        frames, self.dec_state = self.bundle.vqvae.decode_step(self.dec_state, up, down)  # (N, 8, 24, 3)
+        chunk = PoseChunk(self.next_chunk, frames.float().cpu().numpy(), up.cpu().numpy(), down.cpu().numpy())
+        self.prev_up, self.prev_down = up, down
+        self.next_chunk += 1
+        return chunk
+
+    def _gpt_step(self, token: torch.Tensor) -> PoseChunk:
+        logits_up, logits_down = self.bundle.gpt.step(self.cache, token.expand(self.n, -1),
+                                                      self.prev_up, self.prev_down)
+        return self._emit(self._sample(logits_up), self._sample(logits_down))
+
+    @torch.inference_mode()
+    def _frames(self, feats: np.ndarray, catch_up: bool) -> list[PoseChunk]:
+        out: list[PoseChunk] = []
+        if self.next_chunk == 0:
+            out.append(self._emit(self.prev_up, self.prev_down))     # chunk 0: the seed pair
+        if len(feats):
+            self.last_frame = feats[-1]
+            self.pending = np.concatenate([self.pending, feats])
+        ready = len(self.pending) // CODE_FRAMES
+        tokens = []
+        for i in range(ready):
+            x = torch.as_tensor(self.pending[i * CODE_FRAMES:(i + 1) * CODE_FRAMES], device=self.device)
+            x = ((x - self.feat_mean) / self.feat_std)[None]         # (1, 8, D)
+            tokens.append(self.bundle.music.step(self.music_state, x))  # (1, M)
+            self.tokens += 1
+        self.pending = self.pending[ready * CODE_FRAMES:]
+        # music token c conditions chunk c + 1 - lookahead (chunk 0 is the seed)
+        steps = [tok for c, tok in zip(range(self.tokens - ready, self.tokens), tokens)
+                 if c + 1 - self.lookahead >= 1]
+        if catch_up and len(steps) > 1:
+            self.dropped += len(steps) - 1
+            self.next_chunk += len(steps) - 1
+            steps = steps[-1:]
+        out.extend(self._gpt_step(tok) for tok in steps)
+        return out
+
+    def push(self, samples, sr: int, catch_up: bool = False) -> list[PoseChunk]:
+        """Feed an audio block (any length, any rate); return the chunks it completed.
+
+        With `catch_up`, when one block completes several chunks only the newest is
+        generated; the skipped ones are counted in `dropped` (live use when behind).
+        """
+        return self._frames(self.frontend.push(samples, sr), catch_up)
+
+    def flush(self) -> list[PoseChunk]:
+        """End of stream: the frontend's last frame, then any chunk it completes."""
+        return self._frames(self.frontend.flush(), False)
+
+
+def generate(bundle: Bundle, song, sr: int | None = None, seed: int = 0, temperature: float = 1.0,
+             top_k: int | None = None, dancers: int = 1, block: int = 1 << 15) -> Motion:
+    """A whole song (path or array at `sr`) -> Motion; the streaming session over the file."""
+    from midget.audio.io import load_audio
+    if not isinstance(song, np.ndarray):
+        audio, sr = load_audio(song)
+    else:
+        if sr is None:
+            raise MidgetError("generate(array) needs its sample rate")
+        audio = song
+    session = DanceSession(bundle, seed=seed, temperature=temperature, top_k=top_k, dancers=dancers)
+    chunks: list[PoseChunk] = []
+    for i in range(0, len(audio), block):
+        chunks.extend(session.push(audio[i:i + block], sr))
+    chunks.extend(session.flush())
+    return chunks_to_motion(chunks, frames=int(np.ceil(len(audio) / sr * 60)), dancers=dancers)
+
+
+def chunks_to_motion(chunks: list[PoseChunk], frames: int | None = None, dancers: int = 1) -> Motion:
+    joints = np.concatenate([c.joints for c in chunks], axis=1)   # (N, T, 24, 3)
+    up = np.stack([c.codes_up for c in chunks], 1)                # (N, S)
+    down = np.stack([c.codes_down for c in chunks], 1)
+    if frames is not None:
+        joints = joints[:, :frames]
+    if dancers == 1:
+        joints, up, down = joints[0], up[0], down[0]
+    return Motion(joints=joints, fps=60.0, codes_up=up, codes_down=down)

@@ -1,0 +1,182 @@
+"""`midget bench gpt`: the cost of one live generation step, with and without the KV cache.
+
+One step is what the live engine does for every new 8-frame chunk (133.3 ms of audio):
+the frontend turns 8 hops of audio into 8 feature frames, the music extractor steps once,
+the GPT steps once (greedy codes), and the VQ-VAE decoder turns the code pair into 8
+frames of joints. The same step is timed two ways, interleaved in one run so both see the
+same machine load:
+
+- cache: `CrossCondGPT.step` on the KV cache (constant cost per step);
+- recompute: the GPT re-run over the whole window of the last `context` steps and the
+  last position's logits kept, as Bailando's sampler does.
+
+All models have random weights (latency does not depend on training); the window is
+filled before timing starts, so the numbers are the steady state of a long session.
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+import sys
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+
+from midget.audio.features import MusicFrontend
+from midget.config import CODE_FRAMES, ModelConfig, preset
+from midget.models.gpt import CrossCondGPT, count_parameters
+from midget.models.music import MusicExtractor
+from midget.models.vqvae import MotionVQVAE
+
+BUDGET_MS = 1000.0 * CODE_FRAMES / 60.0   # one code step of audio: 133.3 ms
+
+
+@dataclass
+class _Pipeline:
+    """One session's state through the four parts; `gpt_step` is cached or recomputed."""
+    frontend: object
+    music_state: list
+    vq_state: object
+    up: torch.Tensor
+    down: torch.Tensor
+
+
+class StepBench:
+    """The models of one preset and the two ways of taking a step."""
+
+    def __init__(self, cfg: ModelConfig, seed: int = 0):
+        torch.manual_seed(seed)
+        self.cfg = cfg
+        self.in_dim = MusicFrontend(cfg.features).dim
+        self.vq = MotionVQVAE(cfg.vqvae).eval()
+        self.music = MusicExtractor(replace(cfg.music, in_dim=self.in_dim)).eval()
+        self.gpt = CrossCondGPT(cfg.gpt).eval()
+        self.rng = np.random.default_rng(seed)
+        self.hop = cfg.features.hop
+
+    def new_pipeline(self) -> _Pipeline:
+        g = self.gpt
+        return _Pipeline(
+            frontend=MusicFrontend(self.cfg.features),
+            music_state=self.music.init_state(1),
+            vq_state=self.vq.decoder_state(1),
+            up=torch.full((1,), g.start_up), down=torch.full((1,), g.start_down))
+
+    def audio_block(self) -> np.ndarray:
+        """8 hops of noisy audio at the internal rate (content does not change the cost)."""
+        return (0.1 * self.rng.standard_normal(CODE_FRAMES * self.hop)).astype(np.float32)
+
+    def features(self, p: _Pipeline, audio: np.ndarray) -> torch.Tensor:
+        frames = p.frontend.push(audio, self.cfg.features.sample_rate)   # (8, D)
+        return torch.from_numpy(frames)[None]                            # (1, 8, D)
+
+    def step(self, p: _Pipeline, gpt_step, audio: np.ndarray) -> dict[str, float]:
+        """One full step; returns the seconds spent in each part."""
+        t0 = time.perf_counter()
+        feats = self.features(p, audio)
+        t1 = time.perf_counter()
+        m = self.music.step(p.music_state, feats)                        # (1, music_dim)
+        t2 = time.perf_counter()
+        logits_up, logits_down = gpt_step(m, p.up, p.down)
+        p.up, p.down = logits_up.argmax(-1), logits_down.argmax(-1)      # (1,) greedy, as the paper
+        t3 = time.perf_counter()
+        self.vq.decode_step(p.vq_state, p.up, p.down)                    # (1, 8, 24, 3)
+        t4 = time.perf_counter()
+        return {"features": t1 - t0, "music": t2 - t1, "gpt": t3 - t2, "decode": t4 - t3,
+                "total": t4 - t0}
+
+    def cached(self):
+        cache = self.gpt.init_cache(1)
+        return lambda m, u, d: self.gpt.step(cache, m, u, d)
+
+    def recompute(self):
+        """Bailando's way: forward over the last `context` steps, keep the newest logits."""
+        window = collections.deque(maxlen=self.gpt.cfg.context)
+
+        def gpt_step(m, u, d):
+            window.append((m, u, d))
+            music = torch.stack([w[0] for w in window], dim=1)           # (1, n, M)
+            up = torch.stack([w[1] for w in window], dim=1)              # (1, n)
+            down = torch.stack([w[2] for w in window], dim=1)
+            lu, ld = self.gpt(music, up, down)
+            return lu[:, -1], ld[:, -1]
+
+        return gpt_step, window
+
+
+def _pct(xs: list[float], q: float) -> float:
+    return 1000.0 * float(np.percentile(np.asarray(xs), q))
+
+
+def bench_preset(name: str, steps: int = 200, recompute_steps: int = 40) -> dict:
+    """Time `steps` cached steps and `recompute_steps` recomputed ones, interleaved."""
+    b = StepBench(preset(name))
+    W = b.gpt.cfg.context
+    with torch.inference_mode():
+        pc, pr = b.new_pipeline(), b.new_pipeline()
+        cached = b.cached()
+        recompute, window = b.recompute()
+        for _ in range(W + 5):                     # fill the ring: steady state from here on
+            b.step(pc, cached, b.audio_block())
+        m = torch.zeros(1, b.gpt.cfg.music_dim)
+        for _ in range(W - 1):                     # a full window for the recompute path
+            window.append((m, pc.up, pc.down))
+        for _ in range(3):
+            b.step(pr, recompute, b.audio_block())
+        times_c, times_r = collections.defaultdict(list), collections.defaultdict(list)
+        for i in range(max(steps, recompute_steps)):
+            audio = b.audio_block()
+            if i < steps:
+                for k, v in b.step(pc, cached, audio).items():
+                    times_c[k].append(v)
+            if i < recompute_steps:
+                for k, v in b.step(pr, recompute, audio).items():
+                    times_r[k].append(v)
+    row = {"preset": name, "gpt_params": count_parameters(b.gpt), "context": W,
+           "steps": steps, "recompute_steps": recompute_steps}
+    for part in ("features", "music", "gpt", "decode"):
+        row[f"{part}_p50"] = _pct(times_c[part], 50)
+    for tag, times in (("cache", times_c), ("recompute", times_r)):
+        row[f"{tag}_p50"], row[f"{tag}_p99"] = _pct(times["total"], 50), _pct(times["total"], 99)
+        row[f"{tag}_gpt_p50"] = _pct(times["gpt"], 50)
+    row["speedup"] = row["recompute_p50"] / row["cache_p50"]
+    row["gpt_speedup"] = row["recompute_gpt_p50"] / row["cache_gpt_p50"]
+    row["rtf_p50"], row["rtf_p99"] = row["cache_p50"] / BUDGET_MS, row["cache_p99"] / BUDGET_MS
+    return row
+
+
+def format_table(rows: list[dict], threads: int, load: tuple[float, float]) -> str:
+    head = (f"one step = features for 8 frames + music extractor + GPT step + decode; "
+            f"budget {BUDGET_MS:.1f} ms; torch threads {threads} on {os.cpu_count()} CPUs "
+            f"(1-min load {load[0]:.1f} before, {load[1]:.1f} after); times in ms")
+    cols = ["preset", "GPT params", "cache p50", "cache p99", "recompute p50", "recompute p99",
+            "speedup", "RTF p50", "RTF p99", "| feat", "music", "gpt", "decode"]
+    lines = [head, "  ".join(f"{c:>13}" for c in cols)]
+    for r in rows:
+        vals = [r["preset"], f"{r['gpt_params'] / 1e6:.2f}M", *(f"{r[k]:.2f}" for k in (
+            "cache_p50", "cache_p99", "recompute_p50", "recompute_p99")),
+            f"{r['speedup']:.1f}x", f"{r['rtf_p50']:.3f}", f"{r['rtf_p99']:.3f}",
+            *(f"{r[f'{p}_p50']:.2f}" for p in ("features", "music", "gpt", "decode"))]
+        lines.append("  ".join(f"{v:>13}" for v in vals))
+    lines.append("speedup = recompute p50 / cache p50 (whole step); GPT alone: " + ", ".join(
+        f"{r['preset']} {r['gpt_speedup']:.1f}x" for r in rows))
+    lines.append("RTF = step time / budget (below 1 keeps up with the music); part columns are "
+                 "cache-path p50")
+    return "\n".join(lines)
+
+
+def bench_gpt(presets=("tiny", "small", "paper"), steps: int = 200, recompute_steps: int = 40,
+              threads: int = 2, file=None) -> list[dict]:
+    """Time one live step for each preset; prints a table and returns its rows."""
+    file = file or sys.stdout
+    before, load0 = torch.get_num_threads(), os.getloadavg()[0]
+    torch.set_num_threads(threads)
+    try:
+        rows = [bench_preset(name, steps, recompute_steps) for name in presets]
+    finally:
+        torch.set_num_threads(before)
+    print(format_table(rows, threads, (load0, os.getloadavg()[0])), file=file)
+    return rows

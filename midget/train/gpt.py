@@ -1,0 +1,325 @@
+"""Stage 2: train the music extractor + cross-conditional GPT over a frozen VQ-VAE.
+build -> loop -> validate -> checkpoint, as stage 1 (`midget.train.vqvae`).
+
+Per batch of paired windows (motion, music features, music-beat target):
+- the frozen VQ-VAE encodes the (augmented) motion into code pairs (teacher targets);
+- the extractor turns the normalised music features into one token per chunk;
+- the GPT, teacher-forced, gives logits for the codes of chunks 1..N-1;
+- loss = CE(upper) + CE(lower) + lambda * beat-align (paper Eq. 7-8): the GPT's
+  probabilities go through the straight-through estimator into the frozen decoder, the
+  decoded joints give a dance-beat probability per frame, compared with the music
+  beats. Its gradient reaches the GPT and the extractor; the VQ-VAE has no gradient
+  and never changes.
+
+A run directory holds metrics.jsonl, checkpoints/ (extractor + GPT + feature
+statistics; resumable) and, when training ends, ``bundle/``: the complete model
+(`midget.bundle`), which `load_bundle(RUN_DIR/bundle)` and the CLI's --bundle take.
+Validation reports CE, code accuracy and the Beat Align Score of free-running
+generations (`DanceSession`) on the val songs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torch.nn.parallel import DistributedDataParallel
+
+from midget import losses
+from midget.audio.features import feature_dim
+from midget.bundle import Bundle, save_bundle
+from midget.config import CODE_FRAMES, ModelConfig, TrainConfig
+from midget.data import paired as P
+from midget.data import windows as W
+from midget.errors import MidgetError
+from midget.models.gpt import CrossCondGPT
+from midget.models.music import MusicExtractor
+from midget.train import loop as L
+from midget.train.vqvae import load_vqvae
+
+VAL_SECONDS = 20.0   # free-running validation: the first seconds of each val song
+VAL_SONGS = 8
+
+
+class MusicToDance(nn.Module):
+    """The trainable part of stage 2: extractor + GPT, and the music feature statistics."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.music = MusicExtractor(cfg.music)
+        self.gpt = CrossCondGPT(cfg.gpt)
+        d = cfg.music.in_dim
+        self.register_buffer("feat_mean", torch.zeros(d))
+        self.register_buffer("feat_std", torch.ones(d))
+
+    def forward(self, feats: torch.Tensor, up: torch.Tensor, down: torch.Tensor):
+        """feats (B, W, D) raw frontend features, codes (B, N) -> logits for chunks 1..N-1."""
+        tokens = self.music((feats - self.feat_mean) / self.feat_std)              # (B, N, M)
+        music_in, up_in, down_in, up_t, down_t = self.gpt.teacher_forcing(tokens, up, down)
+        logits_up, logits_down = self.gpt(music_in, up_in, down_in)                # (B, N-1, K)
+        return logits_up, logits_down, up_t, down_t
+
+
+@dataclass
+class Run:
+    cfg: ModelConfig
+    train_cfg: TrainConfig
+    rt: L.Runtime
+    out: Path
+    vqvae: nn.Module
+    model: MusicToDance
+    step_model: nn.Module
+    optimizer: torch.optim.Optimizer
+    train: P.PairedWindows
+    val: P.PairedWindows
+    data_root: Path
+    generator: torch.Generator
+    settings: dict
+    step: int = 0
+
+
+# ----------------------------------------------------------------------------- build
+
+def stage2_config(vq_cfg: ModelConfig, preset_cfg: ModelConfig, lookahead: int) -> ModelConfig:
+    """The preset's extractor/GPT sized to the stage-1 VQ-VAE and the frontend."""
+    music = dataclasses.replace(preset_cfg.music, in_dim=feature_dim(vq_cfg.features))
+    gpt = dataclasses.replace(preset_cfg.gpt, n_codes_up=vq_cfg.vqvae.n_codes,
+                              n_codes_down=vq_cfg.vqvae.n_codes, music_dim=music.width,
+                              lookahead_codes=lookahead)
+    return dataclasses.replace(vq_cfg, music=music, gpt=gpt, gpt_train=preset_cfg.gpt_train)
+
+
+def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = None,
+          batch: int | None = None, device: str = "cpu", resume: bool = False, cache_dir=None,
+          augment: bool = True, seed: int | None = None, beat_weight: float | None = None) -> Run:
+    from midget.config import preset
+
+    rt = L.setup_runtime(device)
+    vqvae = load_vqvae(vqvae_run, rt.device)
+    vq_cfg = ModelConfig.from_dict(json.loads((Path(vqvae_run) / "vqvae.json").read_text()))
+    if lookahead not in (0, 1):
+        raise MidgetError(f"--lookahead must be 0 or 1, got {lookahead}")
+    cfg = stage2_config(vq_cfg, preset(vq_cfg.preset), lookahead)
+    tc = L.dataclass_replace(cfg.gpt_train, steps=steps, batch=batch, seed=seed,
+                             beat_align_weight=beat_weight)
+    cfg = dataclasses.replace(cfg, gpt_train=tc)
+    if tc.batch % rt.world_size:
+        raise MidgetError(f"--batch {tc.batch}: not divisible by the {rt.world_size} processes")
+    out = Path(out)
+    ckpt = L.latest_checkpoint(out) if resume else None
+    if resume and ckpt is None:
+        raise MidgetError(f"--resume: no checkpoint in {L.checkpoint_root(out)}")
+    if not resume and L.latest_checkpoint(out) is not None:
+        raise MidgetError(f"--out {out}: already holds checkpoints (add --resume to continue)")
+
+    root = L.resolve_data(data, vq_cfg.preset, cache_dir, seed=tc.seed, rt=rt)
+    feat_cache = out / "features" if not _writable(root) else None
+    if rt.is_main:  # analyse the music once; other ranks read the cache
+        P.load_paired(root, "val", tc.window, tc.window, cfg.features, feat_cache)
+    rt.barrier()
+    train = P.load_paired(root, "train", tc.window, tc.stride, cfg.features, feat_cache)
+    val = P.load_paired(root, "val", tc.window, tc.window, cfg.features, feat_cache)
+    settings = {"data": str(root), "vqvae_run": str(Path(vqvae_run).resolve()), "augment": augment,
+                "world_size": rt.world_size}
+
+    for p in vqvae.parameters():
+        p.requires_grad_(False)
+    torch.manual_seed(tc.seed)
+    model = MusicToDance(cfg)
+    mean, std = train.feature_stats()
+    model.feat_mean.copy_(mean)
+    model.feat_std.copy_(std)
+    model.to(rt.device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=tc.lr, betas=tc.betas)
+    generator = torch.Generator().manual_seed(tc.seed * 1000 + rt.rank)
+    torch.manual_seed(tc.seed * 1000 + rt.rank + 1)
+    run = Run(cfg, tc, rt, out, vqvae, model, model, optimizer, train, val, root, generator, settings)
+    if ckpt is not None:
+        _resume(run, ckpt)
+    if rt.distributed:
+        run.step_model = DistributedDataParallel(
+            model, device_ids=[rt.local_rank] if rt.device.type == "cuda" else None)
+    return run
+
+
+def _writable(root: Path) -> bool:
+    try:
+        probe = Path(root) / ".write_probe"
+        probe.write_text("")
+        probe.unlink()
+        return True
+    except OSError:
+        return False
+
+
+def _resume(run: Run, ckpt: Path) -> None:
+    saved = json.loads(json.dumps(L.read_checkpoint_config(ckpt)))
+    current = json.loads(json.dumps(L.config_dict(run.cfg, **run.settings)))
+    saved["model"]["gpt_train"]["steps"] = run.train_cfg.steps  # the budget may grow
+    L.check_same_config(saved, current, str(ckpt / "config.json"))
+    state = L.load_checkpoint(ckpt, run.model, run.optimizer, run.rt.device)
+    run.step = int(state["step"])
+    rngs = state["rng"]
+    if len(rngs) != run.rt.world_size:
+        raise MidgetError(f"{ckpt}: saved by {len(rngs)} processes, resumed with {run.rt.world_size}")
+    L.set_rng_state(rngs[run.rt.rank], run.generator, run.rt)
+
+
+# ----------------------------------------------------------------------------- loss
+
+def batch_loss(run: Run, raw: torch.Tensor, feats: torch.Tensor, beats: torch.Tensor,
+               model: nn.Module | None = None) -> tuple[torch.Tensor, dict]:
+    """Loss of one batch (raw motion (B, W, 24, 3), feats (B, W, D), beats (B, W))."""
+    vq, tc = run.vqvae, run.train_cfg
+    with torch.no_grad():
+        up, down = vq.encode(vq.normalisation.apply(W.raw_to_features(raw)))       # (B, N)
+    logits_up, logits_down, up_t, down_t = (model or run.step_model)(feats, up, down)
+    ce_up = F.cross_entropy(logits_up.flatten(0, 1).float(), up_t.flatten())
+    ce_down = F.cross_entropy(logits_down.flatten(0, 1).float(), down_t.flatten())
+    total = ce_up + ce_down
+    parts = {"ce_up": ce_up.detach(), "ce_down": ce_down.detach(),
+             "acc_up": (logits_up.argmax(-1) == up_t).float().mean(),
+             "acc_down": (logits_down.argmax(-1) == down_t).float().mean()}
+    if tc.beat_align_weight > 0:
+        x = vq.decode_soft(logits_up.float().softmax(-1), logits_down.float().softmax(-1))  # (B, 8(N-1), 72)
+        joints = vq.features_to_joints(x)                                           # (B, 8(N-1), 24, 3)
+        ba = losses.beat_align_loss(joints, beats[:, CODE_FRAMES:])
+        total = total + tc.beat_align_weight * ba
+        parts["beat_align"] = ba.detach()
+    return total, parts
+
+
+def train_step(run: Run) -> dict:
+    per_rank = run.train_cfg.batch // run.rt.world_size
+    raw, feats, beats = run.train.sample(per_rank, run.generator, run.settings["augment"])
+    dev = run.rt.device
+    with run.rt.autocast():
+        loss, parts = batch_loss(run, raw.to(dev), feats.to(dev), beats.to(dev))
+    run.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    run.optimizer.step()
+    return {"loss": loss.item(), **{k: float(v) for k, v in parts.items()}}
+
+
+# ----------------------------------------------------------------------------- validate
+
+def as_bundle(run: Run) -> Bundle:
+    m = run.model
+    stats = {"feat_mean": m.feat_mean.detach().clone(), "feat_std": m.feat_std.detach().clone()}
+    info = {"data": run.settings["data"], "seed": run.train_cfg.seed, "steps": run.step}
+    return Bundle(run.cfg, run.vqvae, m.music, m.gpt, stats, info)
+
+
+@torch.no_grad()
+def validate(run: Run, songs: int = VAL_SONGS, seconds: float = VAL_SECONDS) -> dict:
+    """Teacher-forced CE / accuracy on val windows; BA of free-running dances of val songs."""
+    from midget.audio.io import load_audio
+    from midget.data.aistpp import AISTDataset
+    from midget.generate import generate
+    from midget.audio.features import BEAT_FLAG, column
+    from midget.metrics.beats import (beat_align_score, beat_frames_from_flags, clip_to_motion,
+                                      load_beats_json, motion_beats)
+
+    model = run.model
+    was = model.training
+    model.eval()
+    dev = run.rt.device
+    sums, n = {}, 0
+    for raw, feats, beats in run.val.batches(16):
+        _, parts = batch_loss(run, raw.to(dev), feats.to(dev), beats.to(dev), model=model)
+        for k, v in parts.items():
+            sums[k] = sums.get(k, 0.0) + float(v) * len(raw)
+        n += len(raw)
+    out = {k: v / max(n, 1) for k, v in sums.items()}
+    ds = AISTDataset(run.data_root)
+    bundle = as_bundle(run)
+    scores = []
+    for name in ds.names("val")[:songs]:
+        seq = ds.load(name, require_music=True)
+        audio, sr = load_audio(seq.music_path)
+        motion = generate(bundle, audio[: int(seconds * sr)], sr, seed=0)
+        if seq.beats_path is not None:
+            music = load_beats_json(seq.beats_path)
+        else:  # what the frontend hears
+            feats = P.music_features(seq.music_path, run.cfg.features, run.out / "features")
+            music = beat_frames_from_flags(feats[:, column(run.cfg.features, BEAT_FLAG)])
+        music = clip_to_motion(music, motion.frames)
+        if len(music):
+            scores.append(beat_align_score(music, motion_beats(motion.joints)))
+    if scores:
+        out["ba"] = float(np.mean(scores))
+    model.train(was)
+    return out
+
+
+# ----------------------------------------------------------------------------- loop
+
+def save(run: Run) -> None:
+    rng = L.gather_rng_states(L.rng_state(run.generator, run.rt), run.rt)
+    if run.rt.is_main:
+        L.save_checkpoint(run.out, run.step, run.model, run.optimizer,
+                          L.config_dict(run.cfg, **run.settings), rng)
+    run.rt.barrier()
+
+
+def export(run: Run, metrics: dict) -> Path:
+    path = run.out / "bundle"
+    if run.rt.is_main:
+        bundle = as_bundle(run)
+        bundle.info["val"] = {k: float(v) for k, v in metrics.items()}
+        save_bundle(bundle, path)
+    run.rt.barrier()
+    return path
+
+
+def loop(run: Run, progress: bool = True, log_every: int = 10) -> dict:
+    tc, rt = run.train_cfg, run.rt
+    logger = L.JsonlLogger(run.out / "metrics.jsonl", enabled=rt.is_main)
+    bar = L.progress_bar(tc.steps, run.step, progress and rt.is_main,
+                         f"gpt {run.cfg.preset} lookahead {run.cfg.gpt.lookahead_codes}")
+    last_val: dict = {}
+    t0, s0 = time.perf_counter(), run.step
+    run.model.train()
+    while run.step < tc.steps:
+        terms = train_step(run)
+        run.step += 1
+        bar.update(1)
+        bar.set_postfix(loss=f"{terms['loss']:.3f}", acc=f"{(terms['acc_up'] + terms['acc_down']) / 2:.2f}",
+                        refresh=False)
+        if run.step % log_every == 0 or run.step == tc.steps:
+            rate = (run.step - s0) / max(time.perf_counter() - t0, 1e-9)
+            logger.log(step=run.step, split="train", **terms, steps_per_s=rate)
+        if run.step % tc.val_every == 0 or run.step == tc.steps:
+            if rt.is_main:
+                last_val = validate(run)
+                logger.log(step=run.step, split="val", **last_val)
+                ba = f", BA {last_val['ba']:.3f}" if "ba" in last_val else ""
+                bar.write(f"step {run.step}: val CE {last_val['ce_up']:.3f}/{last_val['ce_down']:.3f}, "
+                          f"acc {last_val['acc_up']:.2f}/{last_val['acc_down']:.2f}{ba}")
+            rt.barrier()
+        if run.step % tc.ckpt_every == 0 or run.step == tc.steps:
+            save(run)
+    bar.close()
+    return last_val
+
+
+def train_gpt(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = None,
+              batch: int | None = None, device: str = "cpu", resume: bool = False, cache_dir=None,
+              augment: bool = True, seed: int | None = None, beat_weight: float | None = None,
+              progress: bool = True) -> dict:
+    """Train (or resume) stage 2; returns the last validation metrics and the bundle path."""
+    run = build(vqvae_run, data, out, lookahead, steps, batch, device, resume, cache_dir, augment,
+                seed, beat_weight)
+    try:
+        metrics = loop(run, progress)
+        bundle = export(run, metrics)
+    finally:
+        L.teardown_runtime(run.rt)
+    return {"step": run.step, "bundle": str(bundle), **metrics}

@@ -1,0 +1,62 @@
+import numpy as np
+import pytest
+
+from app.audio_input import ArraySource
+from app.engine import Engine, Timeline
+from conftest import tiny_bundle
+from midget.audio.signals import click_track
+from midget.generate import PoseChunk, generate
+
+
+@pytest.fixture(scope="module")
+def bundle():
+    return tiny_bundle()
+
+
+def chunk(index, value, n=1):
+    return PoseChunk(index, np.full((n, 8, 24, 3), value, np.float32), np.zeros(n, int), np.zeros(n, int))
+
+
+def test_timeline_interpolates_holds_and_bounds_memory():
+    tl = Timeline(dancers=1, seconds=1.0)
+    assert tl.pose_at(0) is None
+    tl.add(chunk(0, 0.0))
+    tl.add(chunk(1, 8.0))
+    assert tl.pose_at(7.5)[0, 0, 0] == pytest.approx(4.0)   # halfway between frame 7 (0) and 8 (8)
+    assert tl.pose_at(100)[0, 0, 0] == 8.0                   # the future holds the newest pose
+    tl.add(chunk(3, 24.0))                                    # chunk 2 dropped: held over the gap
+    assert tl.pose_at(20)[0, 0, 0] == 8.0 and tl.end == 32
+    for i in range(4, 400):                                   # hours would not grow it
+        tl.add(chunk(i, float(i)))
+    assert tl.frames.shape[0] == 60 and tl.pose_at(0)[0, 0, 0] == pytest.approx(399 - 7)
+
+
+def test_engine_in_virtual_time_equals_offline_generate(bundle):
+    audio, _ = click_track(120, 3.0, 48000)
+    src = ArraySource(audio, 48000, blocksize=777)
+    eng = Engine(bundle, src, seed=5)
+    eng.run_virtual()
+    offline = generate(bundle, audio, 48000, seed=5)
+    got = eng.timeline.window(0, offline.frames)[0]
+    np.testing.assert_array_equal(got, offline.joints)
+    assert eng.stats.steps > 0 and eng.stats.dropped == 0 and eng.stats.bpm >= 0
+
+
+def test_engine_on_the_audio_clock_in_real_time(bundle):
+    audio, _ = click_track(120, 1.5, 16000)
+    src = ArraySource(audio, 16000, playback=False, blocksize=160)
+    eng = Engine(bundle, src, seed=0)
+    eng.start()
+    import time
+    poses = []
+    while not src.finished:
+        p = eng.pose_now()
+        if p is not None:
+            poses.append(p)
+        time.sleep(0.01)
+    time.sleep(0.2)
+    eng.stop()
+    assert poses and all(p.shape == (1, 24, 3) and np.isfinite(p).all() for p in poses)
+    # the timeline covers the audio clock: frames up to what was heard
+    assert eng.timeline.end >= int(eng.audio_time * 60) - 16
+    assert eng.stats.latency_ms_p50 > 0 and eng.stats.errors == 0

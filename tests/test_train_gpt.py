@@ -1,0 +1,63 @@
+import types
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import tiny_bundle
+from midget import losses
+from midget.config import CODE_FRAMES
+from midget.data import paired
+from midget.data import windows as W
+from midget.train import gpt as G
+
+
+def test_beat_target_and_dance_beat_probability_known_answers():
+    t = paired.beat_target(np.array([10]), 21)
+    assert t[10] == 1.0 and t[12] == pytest.approx(np.exp(-0.5)) and t[0] < 1e-5
+    # a joint that stops every 10 frames: beat probability peaks where it stops
+    steps = np.ones(60)
+    steps[::10] = 0.0
+    x = np.concatenate([[0.0], np.cumsum(steps)])[:60]
+    joints = torch.zeros(1, 60, 24, 3)
+    joints[0, :, :, 0] = torch.as_tensor(x, dtype=torch.float32)[:, None]
+    bd = losses.dance_beat_probability(joints)[0]
+    # speed x[t+1] - x[t] is 0 at t = 0, 10, 20, ...; 1 elsewhere (relative speed 1 / 0.9)
+    assert torch.allclose(bd[::10], torch.ones(6))
+    assert torch.allclose(bd[1:10], torch.full((9,), float(np.exp(-(1 / 0.9) / losses.BEAT_SIGMA2))))
+
+
+def test_beat_align_gradient_reaches_gpt_and_extractor_but_not_the_vqvae():
+    b = tiny_bundle()
+    cfg = b.cfg
+    model = G.MusicToDance(cfg)
+    model.music.load_state_dict(b.music.state_dict())
+    model.gpt.load_state_dict(b.gpt.state_dict())
+    vq = b.vqvae.eval()
+    for p in vq.parameters():
+        p.requires_grad_(False)
+    before = {k: v.clone() for k, v in vq.state_dict().items()}
+    tc = cfg.gpt_train
+    run = types.SimpleNamespace(vqvae=vq, train_cfg=tc, step_model=model)
+    g = torch.Generator().manual_seed(0)
+    raw = W.joints_to_raw(torch.randn(2, 64, 24, 3, generator=g).cumsum(1) * 0.01)
+    feats = torch.randn(2, 64, model.feat_mean.numel(), generator=g)
+    beats = torch.rand(2, 64, generator=g)
+    with torch.no_grad():
+        up, down = vq.encode(vq.normalisation.apply(W.raw_to_features(raw)))
+    logits_up, logits_down, _, _ = model(feats, up, down)
+    x = vq.decode_soft(logits_up.softmax(-1), logits_down.softmax(-1))
+    ba = losses.beat_align_loss(vq.features_to_joints(x), beats[:, CODE_FRAMES:])
+    ba.backward()
+    music_grad = sum(p.grad.abs().sum() for p in model.music.parameters() if p.grad is not None)
+    gpt_grad = sum(p.grad.abs().sum() for p in model.gpt.parameters() if p.grad is not None)
+    assert music_grad > 0 and gpt_grad > 0
+    assert all(p.grad is None for p in vq.parameters())
+    # a full training step leaves every VQ-VAE tensor (weights, codebooks, EMA) unchanged
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    loss, parts = G.batch_loss(run, raw, feats, beats)
+    assert "beat_align" in parts
+    loss.backward()
+    opt.step()
+    for k, v in vq.state_dict().items():
+        assert torch.equal(v, before[k]), k
