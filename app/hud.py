@@ -22,6 +22,8 @@ HELP_LINES = (
     ("r", "record on / off"),
     ("n", "new dancer seed"),
     ("+ / -", "temperature up / down"),
+    ("] / [", "add / remove a dancer"),
+    ("b", "next model"),
     ("c", "next camera"),
     ("f", "fullscreen"),
     ("h", "show / hide this help"),

@@ -697,7 +697,7 @@ def _release_egl_thread() -> None:
 KEY_ACTIONS = {
     " ": "pause", "r": "record", "n": "new_seed", "+": "temp_up", "=": "temp_up",
     "-": "temp_down", "_": "temp_down", "c": "camera", "f": "fullscreen", "h": "help",
-    "q": "quit",
+    "q": "quit", "]": "add_dancer", "[": "remove_dancer", "b": "next_bundle",
 }
 
 
@@ -714,8 +714,8 @@ class Window:
     The window handles what only concerns the view (camera key, fullscreen, help,
     orbit drag, zoom wheel, quit) and passes every key action to `on_key(action)`
     too, so the application can pause, record, reseed or change the temperature.
-    Actions: "pause", "record", "new_seed", "temp_up", "temp_down", "camera",
-    "fullscreen", "help", "quit". `samples` > 0 asks for multisample antialiasing:
+    Actions: "pause", "record", "new_seed", "temp_up", "temp_down", "add_dancer",
+    "remove_dancer", "next_bundle", "camera", "fullscreen", "help", "quit". `samples` > 0 asks for multisample antialiasing:
     cheap on a GPU, several times slower on Mesa's CPU rasteriser.
     """
 

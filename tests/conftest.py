@@ -1,6 +1,10 @@
 import pathlib
 
 import dataclasses
+import os
+import select
+import shutil
+import subprocess
 
 import pytest
 import torch
@@ -31,3 +35,31 @@ def tiny_bundle(lookahead: int = 0, seed: int = 0):
         vq.train()(torch.randn(8, 64, 72))
     stats = {"feat_mean": torch.zeros(d), "feat_std": torch.ones(d) * 3}
     return Bundle(cfg, vq, music, gpt, stats).eval()
+
+
+@pytest.fixture(scope="session")
+def xvfb_display():
+    """A private Xvfb server; yields its DISPLAY name."""
+    exe = shutil.which("Xvfb")
+    if exe is None:
+        pytest.skip("Xvfb is not installed (make setup installs Debian's xvfb)")
+    read_fd, write_fd = os.pipe()
+    proc = subprocess.Popen([exe, "-displayfd", str(write_fd), "-screen", "0", "800x600x24",
+                             "-nolisten", "tcp"], pass_fds=(write_fd,),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    os.close(write_fd)
+    # Xvfb writes "N\n" once it accepts connections; read up to the newline (closing the
+    # pipe before Xvfb finished writing would kill it with SIGPIPE).
+    text = b""
+    while not text.endswith(b"\n") and select.select([read_fd], [], [], 15)[0]:
+        chunk = os.read(read_fd, 64)
+        if not chunk:
+            break
+        text += chunk
+    os.close(read_fd)
+    if not text.strip().isdigit():
+        proc.kill()
+        pytest.fail("Xvfb did not report a display number within 15 s")
+    yield f":{text.decode().strip()}"
+    proc.terminate()
+    proc.wait(10)

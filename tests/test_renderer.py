@@ -9,9 +9,6 @@ floor its colour and grid, and a shadow darkens the floor under the dancer only.
 from __future__ import annotations
 
 import os
-import select
-import shutil
-import subprocess
 
 import numpy as np
 import pytest
@@ -378,34 +375,6 @@ def test_unreachable_display_gives_one_line(monkeypatch):
         Window()
     msg = str(err.value)
     assert "\n" not in msg and msg.startswith("cannot open the preview window")
-
-
-@pytest.fixture(scope="module")
-def xvfb_display():
-    """A private Xvfb server; yields its DISPLAY name."""
-    exe = shutil.which("Xvfb")
-    if exe is None:
-        pytest.skip("Xvfb is not installed (make setup installs Debian's xvfb)")
-    read_fd, write_fd = os.pipe()
-    proc = subprocess.Popen([exe, "-displayfd", str(write_fd), "-screen", "0", "800x600x24",
-                             "-nolisten", "tcp"], pass_fds=(write_fd,),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    os.close(write_fd)
-    # Xvfb writes "N\n" once it accepts connections; read up to the newline (closing the
-    # pipe before Xvfb finished writing would kill it with SIGPIPE).
-    text = b""
-    while not text.endswith(b"\n") and select.select([read_fd], [], [], 15)[0]:
-        chunk = os.read(read_fd, 64)
-        if not chunk:
-            break
-        text += chunk
-    os.close(read_fd)
-    if not text.strip().isdigit():
-        proc.kill()
-        pytest.fail("Xvfb did not report a display number within 15 s")
-    yield f":{text.decode().strip()}"
-    proc.terminate()
-    proc.wait(10)
 
 
 @pytest.mark.gl

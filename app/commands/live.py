@@ -1,0 +1,87 @@
+"""`midget live`: the preview window dancing to the microphone, a line input or a file."""
+
+from __future__ import annotations
+
+from app.commands.generate import add_generation_args, check_generation_args
+from midget.errors import MidgetError
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "live", help="open the live preview: a dancer on the beat of the input",
+        description="Listen to an input and dance to it in a window. Keys: space pause, n new dancer "
+        "seed, + / - temperature, ] / [ add / remove a dancer, b next model, c camera, f fullscreen, "
+        "h help, q or Esc quit; mouse drag orbits, wheel zooms.")
+    p.add_argument("--input", default="mic", metavar="SOURCE",
+                   help="mic (default input device), mic:NAME (device whose name contains NAME), "
+                        "synthetic[:STYLE] (a built-in test song, looped), or an audio FILE (played "
+                        "to the default output while it is fed in)")
+    p.add_argument("--no-playback", action="store_true", help="with a FILE input: feed it in real time without playing it")
+    p.add_argument("--list-devices", action="store_true", help="list audio devices and exit")
+    p.add_argument("--latency", default="low", help="audio device latency: low, high or seconds (default low)")
+    p.add_argument("--blocksize", type=int, default=256, help="audio block size in samples (default 256)")
+    p.add_argument("--fullscreen", action="store_true", help="start fullscreen")
+    p.add_argument("--size", default="1280x720", help="window size WxH (default 1280x720)")
+    p.add_argument("--background", default=None, help="background colour #RRGGBB or r,g,b (0-1)")
+    p.add_argument("--colors", default=None, help="dancer colours, comma-separated #RRGGBB list")
+    p.add_argument("--vmc", nargs="?", const="127.0.0.1:39539", default=None, metavar="HOST:PORT",
+                   help="stream the pose to avatar software over VMC (default 127.0.0.1:39539)")
+    p.add_argument("--osc", default=None, metavar="HOST:PORT",
+                   help="send joint positions and beat/BPM as plain OSC (TouchDesigner, Resolume)")
+    add_generation_args(p)
+    p.set_defaults(func=run)
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise MidgetError(f"--size {text!r}: expected WIDTHxHEIGHT, e.g. 1280x720") from None
+    if not (16 <= w <= 8192 and 16 <= h <= 8192):
+        raise MidgetError(f"--size {text!r}: width and height must be 16 to 8192")
+    return w, h
+
+
+def style_from_args(args):
+    from app.renderer import Style, parse_color
+
+    style = Style()
+    if args.background:
+        style.background = parse_color(args.background)
+    if args.colors:
+        style.palette = tuple(parse_color(c) for c in args.colors.split(","))
+    return style
+
+
+def run(args) -> int:
+    from app.audio_input import list_devices
+
+    if args.list_devices:
+        print(list_devices())
+        return 0
+    check_generation_args(args)
+    latency = args.latency if args.latency in ("low", "high") else _seconds(args.latency)
+    w, h = parse_size(args.size)
+    if args.vmc:
+        from app.vmc import parse_address
+        parse_address(args.vmc, 39539)
+    if args.osc:
+        from app.vmc import parse_address
+        parse_address(args.osc, 7000)
+    from app.live import LiveApp, LiveOptions
+
+    opts = LiveOptions(input=args.input, bundle=args.bundle, seed=args.seed, temperature=args.temperature,
+                       top_k=args.top_k, dancers=args.dancers, playback=not args.no_playback,
+                       blocksize=args.blocksize, latency=latency, fullscreen=args.fullscreen,
+                       width=w, height=h, vmc=args.vmc, osc=args.osc, style=style_from_args(args))
+    return LiveApp(opts).run()
+
+
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise MidgetError(f"--latency {text!r}: expected low, high or seconds") from None
+    if v <= 0:
+        raise MidgetError(f"--latency must be positive, got {v}")
+    return v

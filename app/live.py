@@ -1,0 +1,145 @@
+"""The live application: audio source -> engine -> preview window (+ recorder, VMC/OSC).
+
+`LiveApp` is the composition root of `midget live`: it opens the source and the model,
+starts the engine's worker thread and runs the render loop in the main thread. The
+loop only reads: the engine's timeline (pose at the audio clock) and its statistics
+for the HUD; key actions change the engine between frames. Avatar senders get one
+frame per rendered frame and never block (UDP, non-blocking).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from app.audio_input import open_source
+from app.engine import Engine
+from app.hud import HudState, beat_flash
+from midget.bundle import available, load_bundle
+
+TEMP_STEP = 0.1
+
+
+@dataclass
+class LiveOptions:
+    input: str = "mic"
+    bundle: str = "default"
+    seed: int = 0
+    temperature: float = 1.0
+    top_k: int | None = None
+    dancers: int = 1
+    playback: bool = True
+    blocksize: int = 256
+    latency: str | float = "low"
+    fullscreen: bool = False
+    width: int = 1280
+    height: int = 720
+    vmc: str | None = None
+    osc: str | None = None
+    style: object = None
+
+
+class LiveApp:
+    def __init__(self, opts: LiveOptions):
+        self.opts = opts
+        self.bundle = load_bundle(opts.bundle)
+        self.source = open_source(opts.input, playback=opts.playback, blocksize=opts.blocksize,
+                                  latency=opts.latency)
+        self.engine = Engine(self.bundle, self.source, dancers=opts.dancers, seed=opts.seed,
+                             temperature=opts.temperature, top_k=opts.top_k)
+        self.senders = []
+        if opts.vmc:
+            from app.vmc import VMCSender
+            self.senders.append(("vmc", VMCSender(opts.vmc)))
+        if opts.osc:
+            from app.vmc import OSCSender
+            self.senders.append(("osc", OSCSender(opts.osc)))
+        self.message = ""
+        self._message_until = 0.0
+
+    # ------------------------------------------------------------------ controls
+
+    def say(self, text: str, seconds: float = 2.5) -> None:
+        self.message, self._message_until = text, time.monotonic() + seconds
+
+    def on_key(self, action: str) -> None:
+        eng = self.engine
+        if action == "pause":
+            eng.toggle_pause()
+            self.say("paused" if eng.paused else "resumed")
+        elif action == "new_seed":
+            eng.new_seed()
+            self.say(f"new dancer (seed {eng.session.seed})")
+        elif action in ("temp_up", "temp_down"):
+            t = eng.session.temperature + (TEMP_STEP if action == "temp_up" else -TEMP_STEP)
+            eng.set_temperature(round(t, 2))
+            self.say(f"temperature {eng.session.temperature:.1f}")
+        elif action == "add_dancer":
+            eng.set_dancers(min(eng.session.n + 1, 16))
+            self.say(f"{eng.session.n} dancers")
+        elif action == "remove_dancer":
+            eng.set_dancers(max(eng.session.n - 1, 1))
+            self.say(f"{eng.session.n} dancers")
+        elif action == "next_bundle":
+            names = available()
+            if len(names) > 1:
+                current = self.bundle.name
+                nxt = names[(names.index(current) + 1) % len(names)] if current in names else names[0]
+                self.switch_bundle(nxt)
+
+    def switch_bundle(self, name: str) -> None:
+        bundle = load_bundle(name)
+        self.engine.stop()
+        self.bundle = bundle
+        self.engine = Engine(bundle, self.source, dancers=self.engine.session.n, seed=self.opts.seed,
+                             temperature=self.engine.session.temperature, top_k=self.opts.top_k)
+        self.engine.start()
+        self.say(f"model {name}")
+
+    # ------------------------------------------------------------------ frames
+
+    def hud(self, recording: bool = False) -> HudState:
+        s = self.engine.stats
+        msg = self.message if time.monotonic() < self._message_until else ""
+        if s.dropped:
+            msg = msg or f"generation behind: {s.dropped} chunks skipped"
+        if s.errors:
+            msg = msg or f"generation error, dancer reset ({s.last_error})"
+        return HudState(bpm=s.bpm or None, beat_flash=beat_flash(s.beat_phase),
+                        latency_ms=s.latency_ms_p99 or None, load=s.load or None,
+                        dancers=self.engine.session.n, temperature=self.engine.session.temperature,
+                        recording=recording, paused=self.engine.paused, message=msg)
+
+    def send(self, poses) -> None:
+        s = self.engine.stats
+        t = self.engine.display_time()
+        for kind, sender in self.senders:
+            if kind == "vmc":
+                sender.send_pose(poses[0], t)
+            else:
+                sender.send_frame(list(poses), s.bpm, s.beat, s.beat_phase)
+
+    def run(self) -> int:
+        from app.renderer import Window
+
+        self.engine.start()
+        ended = 0.0
+        try:
+            with Window(self.opts.width, self.opts.height, on_key=self.on_key,
+                        style=self.opts.style, fullscreen=self.opts.fullscreen) as win:
+                while True:
+                    poses = self.engine.pose_now()
+                    shown = [] if poses is None else list(poses)
+                    if shown:
+                        self.send(shown)
+                    if not win.frame(shown, hud=self.hud()):
+                        break
+                    if self.source.finished and self.source.ring.available() == 0:
+                        ended = ended or time.monotonic()
+                        if time.monotonic() - ended > self.engine.display_delay_s + 0.5:
+                            break  # a file source has played out
+        finally:
+            self.engine.stop()
+            for _, sender in self.senders:
+                sender.close()
+        return 0

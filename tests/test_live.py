@@ -1,0 +1,72 @@
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import soundfile as sf
+
+from conftest import tiny_bundle
+from midget.audio.signals import click_track
+from midget.bundle import save_bundle
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    d = tmp_path_factory.mktemp("live")
+    save_bundle(tiny_bundle(), d / "bundle")
+    audio, _ = click_track(120, 2.0, 44100)
+    sf.write(d / "song.wav", audio, 44100)
+    return d
+
+
+def test_live_app_controls(setup):
+    from app.live import LiveApp, LiveOptions
+
+    app = LiveApp(LiveOptions(input=str(setup / "song.wav"), bundle=str(setup / "bundle"), playback=False))
+    app.engine.run_virtual()
+    assert app.engine.pose_now().shape == (1, 24, 3)
+    app.on_key("add_dancer")
+    assert app.engine.session.n == 2 and app.hud().dancers == 2 and "2 dancers" in app.hud().message
+    app.on_key("remove_dancer")
+    app.on_key("remove_dancer")
+    assert app.engine.session.n == 1
+    t = app.engine.session.temperature
+    app.on_key("temp_up")
+    assert app.engine.session.temperature == pytest.approx(t + 0.1)
+    seed = app.engine.session.seed
+    app.on_key("new_seed")
+    assert app.engine.session.seed == seed + 1
+    app.on_key("pause")
+    assert app.engine.paused and app.hud().paused
+
+
+@pytest.mark.gl
+def test_live_window_plays_a_file_and_exits(setup, xvfb_display):
+    env = dict(os.environ, DISPLAY=xvfb_display)
+    env.pop("WAYLAND_DISPLAY", None)
+    out = subprocess.run([sys.executable, "-m", "midget", "live", "--input", str(setup / "song.wav"),
+                          "--no-playback", "--bundle", str(setup / "bundle"), "--size", "320x240",
+                          "--dancers", "2"], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+
+
+@pytest.mark.parametrize("args,match", [
+    (["--size", "100"], "expected WIDTHxHEIGHT"),
+    (["--vmc", "localhost:99999"], "port must be 1-65535"),
+    (["--dancers", "0"], "--dancers must be 1 to 64"),
+    (["--latency", "soon"], "--latency 'soon'"),
+])
+def test_live_bad_options(setup, args, match, capsys):
+    from app.cli import main
+    assert main(["live", "--input", str(setup / "song.wav"), "--bundle", str(setup / "bundle"), *args]) == 2
+    assert match in capsys.readouterr().err
+
+
+def test_live_without_display_is_one_line(setup):
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    out = subprocess.run([sys.executable, "-m", "midget", "live", "--input", str(setup / "song.wav"),
+                          "--no-playback", "--bundle", str(setup / "bundle")], env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    assert out.stderr.strip().splitlines()[-1].startswith("midget: error: no display")
