@@ -161,20 +161,23 @@ def load_bundle(name_or_path="default", device: str | torch.device = "cpu", veri
     vqvae, music, gpt = build_models(cfg)
     for part, model in zip(PARTS, (vqvae, music, gpt)):
         sd = {k[len(part) + 1:]: v for k, v in tensors.items() if k.startswith(part + ".")}
-        _load_strict(model, sd, f"{wpath}: {part}")
+        load_state_strict(model, sd, f"{wpath}: {part}")
     stats = {k[6:]: v for k, v in tensors.items() if k.startswith("stats.")}
     return Bundle(cfg, vqvae, music, gpt, stats, meta.get("info", {}), d).to(device).eval()
 
 
-def _load_strict(model: torch.nn.Module, sd: dict, where: str) -> None:
+def load_state_strict(model: torch.nn.Module, sd: dict, where: str) -> None:
+    """load_state_dict(strict=True) with a one-line error naming the first missing,
+    unexpected or mis-shaped tensor (in the model's order: the earliest layer first)."""
     own = model.state_dict()
-    missing = sorted(set(own) - set(sd))
+    missing = [k for k in own if k not in sd]
     unexpected = sorted(set(sd) - set(own))
     if missing:
         raise MidgetError(f"{where}: missing tensor {missing[0]!r} ({len(missing)} missing)")
     if unexpected:
-        raise MidgetError(f"{where}: unexpected tensor {unexpected[0]!r}")
-    for k, v in sd.items():
-        if own[k].shape != v.shape:
-            raise MidgetError(f"{where}: tensor {k!r} has shape {tuple(v.shape)}, config expects {tuple(own[k].shape)}")
+        raise MidgetError(f"{where}: unexpected tensor {unexpected[0]!r} ({len(unexpected)} unexpected)")
+    for k in own:
+        if own[k].shape != sd[k].shape:
+            raise MidgetError(f"{where}: tensor {k!r} has shape {tuple(sd[k].shape)}, "
+                              f"the model expects {tuple(own[k].shape)}")
     model.load_state_dict(sd, strict=True)

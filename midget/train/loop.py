@@ -212,6 +212,8 @@ def save_weights(model: torch.nn.Module, path: Path, metadata: dict | None = Non
 
 def load_weights(model: torch.nn.Module, path: Path) -> None:
     """Strict safetensors load; a missing, unexpected or mis-shaped tensor is named."""
+    from midget.bundle import load_state_strict
+
     path = Path(path)
     if not path.is_file():
         raise MidgetError(f"{path}: no such weights file")
@@ -219,18 +221,7 @@ def load_weights(model: torch.nn.Module, path: Path) -> None:
         tensors = load_file(str(path))
     except Exception as exc:
         raise MidgetError(f"{path}: not a safetensors file ({type(exc).__name__})") from None
-    own = model.state_dict()
-    missing = sorted(set(own) - set(tensors))
-    unexpected = sorted(set(tensors) - set(own))
-    if missing:
-        raise MidgetError(f"{path}: missing tensor {missing[0]!r} ({len(missing)} missing)")
-    if unexpected:
-        raise MidgetError(f"{path}: unexpected tensor {unexpected[0]!r} ({len(unexpected)} unexpected)")
-    for k in own:  # in the model's order, so the first mismatch named is the earliest layer
-        if tensors[k].shape != own[k].shape:
-            raise MidgetError(f"{path}: tensor {k!r} has shape {tuple(tensors[k].shape)}, "
-                              f"the model expects {tuple(own[k].shape)}")
-    model.load_state_dict(tensors, strict=True)
+    load_state_strict(model, tensors, str(path))
 
 
 # ----------------------------------------------------------------------------- checkpoints
