@@ -54,7 +54,8 @@ def _is_bundle(path: Path) -> bool:
 
 def generate_from_bundle(spec: str, real) -> dict:
     """Generate a dance for the song of every sequence of the evaluated split with the
-    model bundle `spec` (a bundle directory or name); returns name -> joints (60 fps, y-up)."""
+    model bundle `spec` (a bundle directory or name), seed k for the k-th sequence;
+    returns name -> joints (60 fps, y-up)."""
     try:
         from midget.bundle import load_bundle
         from midget.generate import generate
@@ -66,11 +67,11 @@ def generate_from_bundle(spec: str, real) -> dict:
 
     bundle = load_bundle(spec)
     out = {}
-    for name in _progress("generating")(real.split_names):
+    for k, name in enumerate(_progress("generating")(real.split_names)):
         song = real.music_file(name)
         if song is None:
             raise MidgetError(f"{name}: no music file to generate a dance for")
-        motion = generate(bundle, song)
+        motion = generate(bundle, song, seed=k)  # one seed per sequence: dancers of one song differ
         out[name] = prepare_joints(motion.joints, motion.fps, "y", f"{spec} on {song}")
     return out
 

@@ -109,7 +109,7 @@ def default_cache_dir() -> Path:
 
 
 def resolve_data(spec: str, preset_name: str, cache_dir: Path | None = None, seed: int = 0,
-                 rt: Runtime | None = None) -> Path:
+                 rt: Runtime | None = None, progress: bool = True) -> Path:
     """`synthetic[:COUNTxSECONDS]`, `aistpp:PATH` or a directory -> an AIST++-layout directory.
 
     The synthetic corpus is generated once into the cache directory (by rank 0 under
@@ -133,7 +133,7 @@ def resolve_data(spec: str, preset_name: str, cache_dir: Path | None = None, see
                         raise
                     raise MidgetError("--data synthetic: this installation has no synthetic corpus "
                                       "generator (midget.data.synthetic)") from None
-                generate_corpus(root, count=count, seconds=seconds, seed=seed, progress=True)
+                generate_corpus(root, count=count, seconds=seconds, seed=seed, progress=progress)
         if rt is not None:
             rt.barrier()
         return root
