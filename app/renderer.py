@@ -28,6 +28,7 @@ through importlib.resources, so an installed wheel finds them too.
 from __future__ import annotations
 
 import ctypes
+import importlib.util
 import math
 import os
 import sys
@@ -42,6 +43,13 @@ import numpy as np
 from app.hud import HudRenderer, HudState
 from midget.errors import MidgetError
 from midget.skeleton import NUM_JOINTS, PARENTS
+
+# Mesa's CPU rasteriser (llvmpipe) and triton (a dependency of torch's CUDA builds, loaded
+# when torch first imports its compiler stack, e.g. on creating an optimiser) each carry
+# their own LLVM. Loading triton after Mesa has loaded its LLVM crashes the process, so
+# triton is loaded before any GL context exists.
+if importlib.util.find_spec("triton") is not None:
+    import triton  # noqa: F401
 
 # Shader programs: name -> (vertex shader, fragment shader), files in the shaders package.
 PROGRAMS = {

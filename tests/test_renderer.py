@@ -426,3 +426,16 @@ def test_glfw_window_under_xvfb(xvfb_display, monkeypatch):
         win._on_key(None, glfw.KEY_ESCAPE, 0, glfw.PRESS, 0)
         assert actions[-1] == "quit" and win.should_close()
         assert not win.frame([t_pose()])
+
+
+@pytest.mark.gl
+def test_rendering_then_training_in_one_process():
+    """Mesa's LLVM is loaded by the first GL context; torch's compiler stack (triton) must
+    still load afterwards (it crashed the process before the renderer loaded it first)."""
+    import subprocess
+    import sys
+    code = ("from app.renderer import Renderer\nfrom midget.skeleton import rest_pose\n"
+            "r = Renderer.headless(64, 64)\nr.draw([rest_pose()])\nr.read_rgb()\n"
+            "import torch\ntorch.optim.Adam([torch.nn.Parameter(torch.zeros(2))])\nprint('ok')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-500:]
