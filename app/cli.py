@@ -16,7 +16,7 @@ from midget import __version__
 from midget.errors import MidgetError
 
 # Subcommand modules, in the order --help lists them.
-COMMANDS = ("demo", "live", "generate", "convert", "data", "train", "eval", "features", "bench")
+COMMANDS = ("demo", "live", "render", "record", "recover", "generate", "convert", "data", "train", "eval", "features", "bench")
 
 
 def build_parser() -> argparse.ArgumentParser:

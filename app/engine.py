@@ -181,8 +181,11 @@ class Engine:
             if len(samples):
                 self.process(samples)
         with self._lock:
-            for c in self.session.flush():
-                self.timeline.add(c)
+            chunks = self.session.flush()
+        for c in chunks:
+            self.timeline.add(c)
+        if self.on_chunk is not None and chunks:
+            self.on_chunk(chunks, np.zeros(0, np.float32))
 
     def _work(self) -> None:
         while not self._stop.is_set():

@@ -9,6 +9,7 @@ frame per rendered frame and never block (UDP, non-blocking).
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass
 
@@ -16,6 +17,7 @@ from app.audio_input import open_source
 from app.engine import Engine
 from app.hud import HudState, beat_flash
 from midget.bundle import available, load_bundle
+from midget.errors import MidgetError
 
 TEMP_STEP = 0.1
 
@@ -37,6 +39,10 @@ class LiveOptions:
     vmc: str | None = None
     osc: str | None = None
     style: object = None
+    record: str | None = None      # record from the start; sessions go under this directory
+
+
+RECORDINGS = "recordings"          # where `r` puts sessions when --record is not given
 
 
 class LiveApp:
@@ -56,6 +62,8 @@ class LiveApp:
             self.senders.append(("osc", OSCSender(opts.osc)))
         self.message = ""
         self._message_until = 0.0
+        self.recorder = None
+        self._recorders = []           # every recorder started, to wait for their outputs at exit
 
     # ------------------------------------------------------------------ controls
 
@@ -74,11 +82,15 @@ class LiveApp:
             t = eng.session.temperature + (TEMP_STEP if action == "temp_up" else -TEMP_STEP)
             eng.set_temperature(round(t, 2))
             self.say(f"temperature {eng.session.temperature:.1f}")
-        elif action == "add_dancer":
-            eng.set_dancers(min(eng.session.n + 1, 16))
-            self.say(f"{eng.session.n} dancers")
-        elif action == "remove_dancer":
-            eng.set_dancers(max(eng.session.n - 1, 1))
+        elif action == "record":
+            if self.recording:
+                self.stop_recording()
+            else:
+                self.start_recording()
+        elif action in ("add_dancer", "remove_dancer"):
+            n = min(eng.session.n + 1, 16) if action == "add_dancer" else max(eng.session.n - 1, 1)
+            with self._new_recording_around():  # a session has one number of dancers
+                eng.set_dancers(n)
             self.say(f"{eng.session.n} dancers")
         elif action == "next_bundle":
             names = available()
@@ -89,12 +101,50 @@ class LiveApp:
 
     def switch_bundle(self, name: str) -> None:
         bundle = load_bundle(name)
-        self.engine.stop()
-        self.bundle = bundle
-        self.engine = Engine(bundle, self.source, dancers=self.engine.session.n, seed=self.opts.seed,
-                             temperature=self.engine.session.temperature, top_k=self.opts.top_k)
-        self.engine.start()
+        with self._new_recording_around():  # a session has one model and one audio clock
+            self.engine.stop()
+            self.bundle = bundle
+            self.engine = Engine(bundle, self.source, dancers=self.engine.session.n, seed=self.opts.seed,
+                                 temperature=self.engine.session.temperature, top_k=self.opts.top_k)
+            self.engine.start()
         self.say(f"model {name}")
+
+    # ------------------------------------------------------------------ recording
+
+    @property
+    def recording(self) -> bool:
+        return self.recorder is not None and self.recorder.active
+
+    def start_recording(self) -> None:
+        """Record into a new session directory; a failure is shown and the show goes on."""
+        from app.recorder import Recorder, new_session_dir
+
+        d = new_session_dir(self.opts.record or RECORDINGS)
+        rec = Recorder(d, self.engine, settings={"input": self.opts.input},
+                       say=lambda text: self.say(text, 6.0))
+        try:
+            rec.start()
+        except MidgetError as exc:
+            self.say(str(exc), 6.0)
+            return
+        self.recorder = rec
+        self._recorders.append(rec)
+        self.say(f"recording to {d}")
+
+    def stop_recording(self) -> None:
+        """Stop; the recorder's thread finishes the files (it says when they are saved)."""
+        if self.recorder is not None:
+            self.recorder.stop()
+            self.recorder = None
+
+    @contextlib.contextmanager
+    def _new_recording_around(self):
+        was = self.recording
+        if was:
+            self.stop_recording()
+        yield
+        if was:
+            self.start_recording()
 
     # ------------------------------------------------------------------ frames
 
@@ -123,6 +173,8 @@ class LiveApp:
         from app.renderer import Window
 
         self.engine.start()
+        if self.opts.record:
+            self.start_recording()
         ended = 0.0
         try:
             with Window(self.opts.width, self.opts.height, on_key=self.on_key,
@@ -132,7 +184,7 @@ class LiveApp:
                     shown = [] if poses is None else list(poses)
                     if shown:
                         self.send(shown)
-                    if not win.frame(shown, hud=self.hud()):
+                    if not win.frame(shown, hud=self.hud(self.recording)):
                         break
                     if self.source.finished and self.source.ring.available() == 0:
                         ended = ended or time.monotonic()
@@ -140,6 +192,9 @@ class LiveApp:
                             break  # a file source has played out
         finally:
             self.engine.stop()
+            self.stop_recording()
+            for rec in self._recorders:
+                rec.wait()
             for _, sender in self.senders:
                 sender.close()
         return 0

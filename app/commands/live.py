@@ -10,7 +10,7 @@ def register(sub) -> None:
     p = sub.add_parser(
         "live", help="open the live preview: a dancer on the beat of the input",
         description="Listen to an input and dance to it in a window. Keys: space pause, n new dancer "
-        "seed, + / - temperature, ] / [ add / remove a dancer, b next model, c camera, f fullscreen, "
+        "seed, r record on / off, + / - temperature, ] / [ add / remove a dancer, b next model, c camera, f fullscreen, "
         "h help, q or Esc quit; mouse drag orbits, wheel zooms.")
     p.add_argument("--input", default="mic", metavar="SOURCE",
                    help="mic (default input device), mic:NAME (device whose name contains NAME), "
@@ -26,6 +26,9 @@ def register(sub) -> None:
     p.add_argument("--colors", default=None, help="dancer colours, comma-separated #RRGGBB list")
     p.add_argument("--vmc", nargs="?", const="127.0.0.1:39539", default=None, metavar="HOST:PORT",
                    help="stream the pose to avatar software over VMC (default 127.0.0.1:39539)")
+    p.add_argument("--record", default=None, metavar="DIR",
+                   help="record from the start (r toggles recording); sessions go under DIR "
+                        "(default for r: ./recordings)")
     p.add_argument("--osc", default=None, metavar="HOST:PORT",
                    help="send joint positions and beat/BPM as plain OSC (TouchDesigner, Resolume)")
     add_generation_args(p)
@@ -73,7 +76,8 @@ def run(args) -> int:
     opts = LiveOptions(input=args.input, bundle=args.bundle, seed=args.seed, temperature=args.temperature,
                        top_k=args.top_k, dancers=args.dancers, playback=not args.no_playback,
                        blocksize=args.blocksize, latency=latency, fullscreen=args.fullscreen,
-                       width=w, height=h, vmc=args.vmc, osc=args.osc, style=style_from_args(args))
+                       width=w, height=h, vmc=args.vmc, osc=args.osc, style=style_from_args(args),
+                       record=args.record)
     return LiveApp(opts).run()
 
 

@@ -1,0 +1,70 @@
+"""`midget record SONG --out DIR`: a headless recorded session on a file source.
+
+The live engine runs on the song (in virtual time, as fast as the CPU allows, or at
+real-time pace with --realtime) with the recorder attached, exactly as `midget live
+--record` records a show, minus the window. Stopping (the song ends, or Ctrl-C)
+finalises the session; a killed run is rebuilt by `midget recover DIR`.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from app.commands.generate import add_generation_args, check_generation_args
+from app.commands.live import parse_size
+
+
+def register(sub) -> None:
+    p = sub.add_parser("record", help="record a session headless: a song through the live engine",
+                       description="Run the live engine on a song file with the recorder attached and "
+                       "write a session directory (audio.wav, pose streams, manifest.json; then "
+                       "session.npz, dancer_K.bvh and, with --video, session.mp4).")
+    p.add_argument("song", help="audio file")
+    p.add_argument("--out", required=True, metavar="DIR", help="session directory (new or empty)")
+    p.add_argument("--realtime", action="store_true",
+                   help="feed the song at real-time pace (as a live input) instead of virtual time")
+    p.add_argument("--video", action="store_true", help="also render session.mp4 when the recording stops")
+    p.add_argument("--size", default="1280x720", help="video size WxH (default 1280x720)")
+    add_generation_args(p)
+    p.set_defaults(func=run)
+
+
+def _say(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+def run(args) -> int:
+    from app.audio_input import open_source
+    from app.engine import Engine
+    from app.recorder import Recorder
+    from midget.bundle import load_bundle
+
+    check_generation_args(args)
+    size = parse_size(args.size)
+    bundle = load_bundle(args.bundle)
+    source = open_source(args.song, playback=False, blocksize=512)
+    engine = Engine(bundle, source, dancers=args.dancers, seed=args.seed,
+                    temperature=args.temperature, top_k=args.top_k)
+    settings = {"input": args.song, "realtime": args.realtime, "command": "record"}
+    rec = Recorder(args.out, engine, settings=settings, say=_say, realtime=args.realtime,
+                   video=args.video, video_size=size).start()
+    print(f"recording {args.song} ({source.duration:.1f} s) to {args.out}", flush=True)
+    try:
+        if args.realtime:
+            engine.start()
+            while not (source.finished and source.ring.available() == 0):
+                time.sleep(0.05)
+        else:
+            engine.run_virtual()
+    finally:
+        engine.stop()
+        rec.stop()
+        rec.wait()
+    print(f"generated {engine.session.next_chunk} chunks ({engine.stats.dropped} skipped to keep up)",
+          flush=True)
+    if rec.error:
+        return 1
+    out = rec.outputs
+    print(f"wrote {', '.join(out['outputs'])}: {out['frames']} frames ({out['seconds']:.1f} s)")
+    return 0
