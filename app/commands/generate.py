@@ -14,9 +14,13 @@ def add_generation_args(p) -> None:
     p.add_argument("--temperature", type=float, default=1.0, help="sampling temperature (0 = greedy)")
     p.add_argument("--top-k", type=int, default=None, help="sample only among the k most likely codes")
     p.add_argument("--dancers", type=int, default=1, help="number of dancers (one batched model call)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="CPU threads for the model (default 1: a generation step is small, and the "
+                        "other cores stay free for audio, drawing and encoding)")
 
 
 def check_generation_args(args) -> None:
+    """Validate the shared options and apply --threads."""
     if args.seed < 0:
         raise MidgetError(f"--seed must be 0 or more, got {args.seed}")
     if args.temperature < 0:
@@ -25,6 +29,10 @@ def check_generation_args(args) -> None:
         raise MidgetError(f"--top-k must be at least 1, got {args.top_k}")
     if not 1 <= args.dancers <= 64:
         raise MidgetError(f"--dancers must be 1 to 64, got {args.dancers}")
+    if args.threads < 1:
+        raise MidgetError(f"--threads must be at least 1, got {args.threads}")
+    import torch
+    torch.set_num_threads(args.threads)
 
 
 def register(sub) -> None:
