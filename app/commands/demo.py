@@ -42,6 +42,8 @@ def run(args) -> int:
 
     if args.seconds <= 0 or args.seconds > 600:
         raise MidgetError(f"--seconds must be in (0, 600], got {args.seconds}")
+    import torch
+    torch.set_num_threads(1)  # as the generation commands' default --threads
     have_model = "default" in available()
     reason = "asked to render" if args.render else _live_possible()
     if reason is None and have_model:
