@@ -173,6 +173,10 @@ class Engine:
             s.beat_phase = float(np.arctan2(f[col["beat_sin"]], f[col["beat_cos"]]) / (2 * np.pi)) % 1.0
             s.beat = bool(f[col["beat"]] > 0)
 
+    def recent_latencies_ms(self) -> np.ndarray:
+        """Audio-to-pose latencies (ms) of the most recent chunks (up to 512)."""
+        return np.fromiter(self._lat_ms, float)
+
     def run_virtual(self, block: int | None = None) -> None:
         """Drain the whole source in virtual time (no device, no clock)."""
         while not self.source.finished:

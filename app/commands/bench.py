@@ -52,11 +52,40 @@ def _gpt(args) -> int:
     return 0
 
 
+def _live(args) -> int:
+    from app.bench_live import bench_live, random_bundle
+    from midget.bundle import available, load_bundle
+
+    import torch
+    torch.set_num_threads(args.threads)
+    if args.bundle:
+        bundle, what = load_bundle(args.bundle), args.bundle
+    elif "default" in available():
+        bundle, what = load_bundle("default"), "default"
+    else:
+        bundle, what = random_bundle("small"), "small preset, random weights"
+    seconds = args.seconds
+    print(f"live engine: {seconds:g} s of a synthetic song fed in real time (48 kHz, 256-sample blocks), "
+          f"model {what}, lookahead {bundle.cfg.gpt.lookahead_codes}, {args.threads} thread(s)")
+    r = bench_live(bundle, seconds)
+    if args.json:
+        print(json.dumps(r))
+        return 0
+    print(f"  audio -> pose latency: p50 {r['latency_ms_p50']:.1f} ms, p99 {r['latency_ms_p99']:.1f} ms, "
+          f"max {r['latency_ms_max']:.1f} ms (target p99 <= 40 ms, plus the device buffer)")
+    print(f"  step: p50 {r['step_ms_p50']:.1f} ms, p99 {r['step_ms_p99']:.1f} ms; load {r['load']:.1%} of the "
+          f"133 ms budget; {r['steps']} steps")
+    print(f"  dropped chunks {r['dropped']}, ring overflows {r['ring_dropped']} samples; timeline trails the "
+          f"audio clock by {r['trail_frames_p99']:.1f} frames (p99)")
+    return 0
+
+
 # name -> (description, function(args) -> int)
 TARGETS = {
     "frontend": ("causal music frontend: cost per second of audio, beat flag latency", _frontend),
     "gpt": ("one generation step (features + extractor + GPT + decode), cache vs recompute, "
             "tiny/small/paper with random weights", _gpt),
+    "live": ("the live engine in real time on a file source: latency, step time, load", _live),
     "render": ("preview frames per second at 1280x720, 1 and 4 dancers, headless", _render),
 }
 
@@ -69,7 +98,9 @@ def register(sub) -> None:
     p.add_argument("target", choices=[*TARGETS, "all"], help="what to measure")
     p.add_argument("--seconds", type=float, default=60.0, help="audio length for the frontend target")
     p.add_argument("--json", action="store_true", help="print raw results as JSON lines")
-    p.add_argument("--threads", type=int, default=1, help="torch threads for the gpt target (default 1)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads for the gpt and live targets (default 1)")
+    p.add_argument("--bundle", default=None, help="model for the live target (default: the shipped default, "
+                   "else the small preset with random weights)")
     p.set_defaults(func=run)
 
 
