@@ -60,3 +60,11 @@ def test_engine_on_the_audio_clock_in_real_time(bundle):
     # the timeline covers the audio clock: frames up to what was heard
     assert eng.timeline.end >= int(eng.audio_time * 60) - 16
     assert eng.stats.latency_ms_p50 > 0 and eng.stats.errors == 0
+
+
+def test_bench_live_reports_every_figure(bundle):
+    from app.bench_live import bench_live
+    r = bench_live(bundle, seconds=1.5)
+    assert r["steps"] > 5
+    for k in ("latency_ms_p50", "latency_ms_p99", "step_ms_p50", "load", "trail_frames_p99"):
+        assert np.isfinite(r[k]) and r[k] >= 0, k
