@@ -41,6 +41,9 @@ class FeatureConfig:
     bpm_max: float = 240.0
     silence_db: float = -70.0  # frame RMS (dBFS) below which a frame counts as silent
     beat_hold_s: float = 2.0   # beat flags stop this long after the last non-silent frame
+    beat_phase_window: int = 8       # beats scored when fitting the beat grid's phase (0: aubio's grid)
+    beat_phase_margin: float = 1.5   # score ratio that moves the beat grid to another phase
+    beat_bpm_min: float = 80.0       # slower tracker tempi are doubled (half-tempo locks)
 
     @property
     def fps(self) -> float:

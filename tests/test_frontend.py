@@ -251,3 +251,48 @@ def test_ten_minute_file(tmp_path):
     assert F.shape == (36000, 116) and np.isfinite(F).all()
     assert abs(bpm_of(F[-1, col("tempo")]) - 100) <= 2.0
     assert beat_flag_stats(F[:, col(BEAT_FLAG)], times, FPS)["recall"] >= 0.9
+
+
+# ------------------------------------------------------------------ beats on the synthetic corpus
+
+def _drum_track(style, seconds=24.0):
+    """The first seed's track (as `render_song` renders it) with drums throughout and a
+    steady tempo: a breakdown section has no drums and no beat to follow, and a drifting
+    tempo is followed by aubio's period estimate only with a lag of a few frames."""
+    from midget.data.synth.music import STYLE_SPECS, plan_track, render_track
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        plan = plan_track(STYLE_SPECS[style], seconds, rng)
+        starts = [plan.beat_times[s.start_bar * plan.meter] for s in plan.sections if s.name == "breakdown"]
+        if plan.drift == 0 and all(t >= seconds for t in starts):
+            audio, _ = render_track(plan, rng)
+            return audio, plan, seed
+    raise AssertionError(f"no steady {style} track with drums throughout")
+
+
+@pytest.mark.parametrize("style", ["house", "hiphop", "breakbeat", "pop", "latin", "funk", "waltz"])
+def test_beat_flags_follow_the_synthetic_corpus_beats(style):
+    # off-beat open hats, claps and bass (house, latin) pull aubio's grid half a beat off;
+    # the fitted grid must land on the metadata beats once locked (scored from 8 s on).
+    # 85%: one or two misses around a tempo drift or a phrase fill are tolerated, a grid
+    # on the off-beat (0%) or at half/double tempo (about 50% recall or precision) is not.
+    audio, plan, seed = _drum_track(style)
+    F = MusicFrontend().extract(audio, 30720)
+    flags = F[:, col(BEAT_FLAG)].copy()
+    flags[:int(8 * FPS)] = 0
+    beats = plan.beats_in_track()
+    stats = beat_flag_stats(flags, beats[beats >= 8.0 - 2 / FPS], FPS, tol=2)
+    print(f"\n{style} (seed {seed}): recall {stats['recall']:.0%}, precision {stats['precision']:.0%}")
+    assert stats["recall"] >= 0.85 and stats["precision"] >= 0.85, stats
+    on = np.flatnonzero(flags)
+    assert np.all(F[on, col("beat_cos")] > 0.9)          # the phase restarts on every flag
+
+
+def test_fitted_beat_grid_streams_bit_for_bit():
+    # a track where the grid leaves aubio's off-beat lock: blocking must not change a bit
+    audio, _, _ = _drum_track("latin", seconds=16.0)
+    offline = MusicFrontend().extract(audio, 30720)
+    streamed = stream(MusicFrontend(), audio, 30720, np.random.default_rng(3), max_seconds=2.0)
+    assert np.array_equal(offline, streamed)
+    aubio_grid = MusicFrontend(FeatureConfig(beat_phase_window=0)).extract(audio, 30720)
+    assert not np.array_equal(offline[:, col(BEAT_FLAG)], aubio_grid[:, col(BEAT_FLAG)])

@@ -29,14 +29,28 @@ the training stage computes statistics and stores them with the model.
 - ``onset``  1.0 on frames where aubio's peak picker reports an onset (it
   looks a few frames back, so the flag comes about 2 frames after the attack);
   suppressed when the last few frames were silent.
-- ``beat``  1.0 on frames where aubio.tempo reports a beat. The tracker needs
-  a couple of seconds to lock and then predicts beats from its period, so the
-  flag can come slightly before the attack. Flags stop `beat_hold_s` after
-  the audio goes silent.
-- ``beat_sin``, ``beat_cos``  the beat phase (time since the tracker's last
-  beat over its period, at the end of the frame) as sin/cos of 2 pi phase;
-  both 0 before the first beat and while beat flags are held off by silence.
-- ``tempo``  aubio's BPM estimate / 120 (0 before an estimate): see `bpm_of`.
+- ``beat``  1.0 on frames of the beat grid (midget/audio/beatphase.py).
+  aubio.tempo supplies the period; until it has reported `beat_phase_window`
+  + 1 beats (a couple of seconds) the flags are aubio's own, then the grid
+  runs on its own and its phase is fitted, at every beat, to two onset
+  envelopes aubio does not use: the rise of the frame's linear spectral
+  power over the whole band and over 150-5000 Hz. Linear power is dominated
+  by kicks, snares and claps, which sit on the beats, so the grid leaves
+  aubio's off-beat locks (its log-compressed flux also counts loud open hats,
+  offbeat bass and percussion) once another phase scores `beat_phase_margin`
+  times better over the last `beat_phase_window` beats, on both envelopes
+  (geometric mean); otherwise it snaps to the envelope peaks of the last two
+  beats within +-3 frames, which keeps it on a slowly drifting beat. A
+  tracker tempo below `beat_bpm_min` is doubled first (aubio's half-tempo
+  locks). The grid predicts its beats, so a flag can come slightly before
+  the attack. Flags stop `beat_hold_s` after the audio goes silent.
+  `beat_phase_window` = 0 keeps aubio's grid and tempo as they are.
+- ``beat_sin``, ``beat_cos``  the beat phase (from the last beat, phase 0, to
+  the predicted next one, phase 1, at the end of the frame) as sin/cos of
+  2 pi phase; both 0 before the first beat and while beat flags are held off
+  by silence.
+- ``tempo``  the beat grid's BPM (aubio's estimate, folded up to at least
+  `beat_bpm_min`) / 120 (0 before an estimate): see `bpm_of`.
 - ``tempo_conf`` aubio's tempo confidence.
 - ``tempogram_<bpm>`` causal tempogram: the normalised autocorrelation
   (mean removed over the window, divided by the lag-0 energy, so in [-1, 1])
@@ -61,6 +75,7 @@ import soxr
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy.signal import lfilter
 
+from midget.audio.beatphase import BeatGrid, PowerFlux
 from midget.audio.io import RESAMPLE_QUALITY, load_audio
 from midget.config import FeatureConfig
 from midget.errors import MidgetError
@@ -109,6 +124,15 @@ def column(cfg: FeatureConfig | None, name: str) -> int:
         return names.index(name)
     except ValueError:
         raise MidgetError(f"unknown feature {name!r}; known: {names[0]} ... {names[-1]}") from None
+
+
+def fold_bpm(bpm: float, bpm_min: float) -> float:
+    """`bpm` doubled until it is at least `bpm_min` (0 and non-finite stay as they are)."""
+    if not (np.isfinite(bpm) and bpm > 0 and bpm_min > 0):
+        return bpm
+    while bpm < bpm_min:
+        bpm *= 2.0
+    return bpm
 
 
 def bpm_of(tempo_feature):
@@ -230,6 +254,9 @@ class MusicFrontend:
         self._onset_last = self._onset.get_last()
         self._beat_last = self._tempo.get_last()
         self._have_beat = False
+        self._grid = BeatGrid(2, cfg.beat_phase_window, cfg.beat_phase_margin) \
+            if cfg.beat_phase_window > 0 else None
+        self._power_flux = PowerFlux(sr, cfg.win)
         self._onset_hold = int(np.ceil(self._onset.get_delay() / hop)) + 1
         self._beat_hold = int(round(cfg.beat_hold_s * cfg.fps))
         self._since_sound = 1 << 30                  # frames since the last non-silent one
@@ -361,10 +388,15 @@ class MusicFrontend:
         onset = self._new_event(self._onset, "_onset_last") and self._since_sound <= self._onset_hold
         self._tempo(x)
         sounding = self._since_sound <= self._beat_hold
-        beat = self._new_event(self._tempo, "_beat_last") and sounding
-        self._have_beat |= beat
-        b_sin, b_cos = self._beat_phase() if sounding else (0.0, 0.0)
+        beat, phase = self._new_event(self._tempo, "_beat_last"), None
         bpm = float(self._tempo.get_bpm())
+        if self._grid is not None:
+            bpm = fold_bpm(bpm, self.cfg.beat_bpm_min)
+            period = 60.0 * self.fps / bpm if bpm > 0 else 0.0
+            beat, phase = self._grid.update(self._power_flux(spec.norm), beat, period)
+        beat = beat and sounding
+        self._have_beat |= beat
+        b_sin, b_cos = self._beat_phase(phase) if sounding else (0.0, 0.0)
         conf = float(self._tempo.get_confidence())
         c = self._c_scalar
         row[c:c + 8] = (rms_db, strength, float(onset), float(beat), b_sin, b_cos,
@@ -396,13 +428,17 @@ class MusicFrontend:
         peak = float(chroma.max())
         return chroma / peak if peak > 1e-20 else np.zeros(12, np.float32)
 
-    def _beat_phase(self) -> tuple[float, float]:
+    def _beat_phase(self, grid_phase: float | None) -> tuple[float, float]:
         period = float(self._tempo.get_period())
         if not self._have_beat or not period > 0:
             return 0.0, 0.0
-        now = ((self.frames + 1) * self.cfg.hop) & 0xFFFFFFFF   # aubio counts in uint32
-        since = (now - int(self._beat_last)) & 0xFFFFFFFF
-        phase = 2.0 * np.pi * ((since / period) % 1.0)
+        if grid_phase is None:                                  # aubio's own grid
+            now = ((self.frames + 1) * self.cfg.hop) & 0xFFFFFFFF   # aubio counts in uint32
+            since = (now - int(self._beat_last)) & 0xFFFFFFFF
+            grid_phase = (since / period) % 1.0
+        if not np.isfinite(grid_phase):
+            return 0.0, 0.0
+        phase = 2.0 * np.pi * grid_phase
         return float(np.sin(phase)), float(np.cos(phase))
 
     def _tempogram(self, strength: float) -> np.ndarray:
