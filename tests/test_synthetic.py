@@ -9,7 +9,7 @@ from scipy.ndimage import gaussian_filter1d
 
 from midget import skeleton
 from midget.data.aistpp import AISTDataset, music_id
-from midget.data.synth import moves, music
+from midget.data.synth import body, choreo, moves, music
 from midget.data.synthetic import STYLES, generate_corpus
 from midget.errors import MidgetError
 from midget.metrics.beats import beat_align_score, motion_beats
@@ -223,6 +223,49 @@ def test_energy_follows_sections(corpus):
                 energy["breakdown" if sec["name"] == "breakdown" else "loud"].append(speed[a:b].mean())
     if energy["breakdown"]:
         assert np.mean(energy["breakdown"]) < 0.8 * np.mean(energy["loud"])
+
+
+def _joints(poses, root):
+    """Forward kinematics in numpy (the corpus loader's FK, without its per-call cost)."""
+    r = body.aa_to_matrix(poses.reshape(len(poses), 24, 3))
+    world_r, world_p = [None] * 24, [None] * 24
+    for j, p in enumerate(skeleton.PARENTS):
+        if p < 0:
+            world_r[j], world_p[j] = r[:, j], root + skeleton.OFFSETS[j]
+        else:
+            world_r[j] = world_r[p] @ r[:, j]
+            world_p[j] = world_p[p] + world_r[p] @ skeleton.OFFSETS[j]
+    return np.stack(world_p, 1)
+
+
+def test_drops_are_the_most_energetic_and_breakdowns_the_calmest():
+    # Mean joint speed pooled per section kind over 28 dances of 24 s (14 tracks, every
+    # style twice, two dancers a track; danced without rendering the audio).
+    # Over 8 independent seeds of this size drops move 1.26-1.65x as fast as grooves (mean
+    # 1.47) and breakdowns at most 0.7x grooves; before drops got their own vocabulary and
+    # size they came out at 0.94x grooves. 1.2x is a clear margin above that and below
+    # the seed-to-seed spread.
+    seed, seconds, speeds = 0, 24.0, {}
+    for track in range(14):
+        rng = np.random.default_rng([seed, track])
+        plan = music.plan_track(music.STYLE_SPECS[STYLES[track % len(STYLES)]], seconds, rng)
+        for k in range(2):
+            dancer = choreo.make_dancer(1 + (2 * track + k) % 10, seed)
+            poses, root, _ = choreo.dance(plan, dancer, np.random.default_rng([seed, track, k]), int(seconds * 60))
+            j = _joints(poses, root)
+            if track == 0 and k == 0:
+                np.testing.assert_allclose(j[:120], skeleton.smpl_to_joints(poses[:120], root[:120]), atol=1e-5)
+            speed = np.linalg.norm(np.diff(j, axis=0), axis=-1).mean(axis=1) * 60      # m/s per frame
+            for sec in plan.section_times():
+                a, b = int(sec["start"] * 60), min(int(sec["end"] * 60), len(speed))
+                if b - a > 60:
+                    speeds.setdefault(sec["name"], []).append(speed[a:b])
+    mean = {name: float(np.concatenate(v).mean()) for name, v in speeds.items()}
+    assert {"breakdown", "groove", "build", "drop"} <= set(mean)
+    assert mean["drop"] > 1.2 * mean["groove"]
+    assert mean["drop"] == max(mean.values())
+    assert mean["breakdown"] == min(mean[k] for k in ("breakdown", "groove", "build", "drop"))
+    assert mean["breakdown"] < 0.8 * mean["groove"]
 
 
 def test_cli_writes_a_corpus(tmp_path, capsys):

@@ -3,10 +3,12 @@
 Per unit of two bars the composer picks a footwork primitive and an arm primitive from
 the style's vocabulary, weighted by the dancer's preferences and filtered by the
 section's energy (calm in breakdowns, big on drops); the second bar repeats the first
-mirrored, the way choreography is built in counts of eight. Drops open with a freeze hit
-on the downbeat; phrase ends may turn or jump into the next phrase. Travelling moves
-are steered to keep the dancer within a 3 m x 3 m floor, and turns bring the dancer
-back towards the front.
+mirrored, the way choreography is built in counts of eight. Movements grow with the
+section's energy, and drops favour the big moves (jumps, travelling steps, pumping and
+punching arms). A drop may open with a short accent: a freeze hit on the downbeat,
+released within two beats into jumps. Phrase ends may turn or jump into the next
+phrase. Travelling moves are steered to keep the dancer within a 3 m x 3 m floor, and
+turns bring the dancer back towards the front.
 
 `dance` returns SMPL local axis-angle poses (T, 72) and root translation (T, 3) at 60 fps.
 """
@@ -29,7 +31,7 @@ VOCABULARY: dict[str, tuple[dict, dict]] = {
               {"groove_arms": 2, "arm_pump": 2.5, "clap": 1.5, "shimmy": 1, "punch": 1, "arms_up": 1.5,
                "arm_wave": 0.5, "body_roll": 0.5}),
     "hiphop": ({"bounce": 4, "step_touch": 1.5, "squat_drop": 2, "hip_sway": 1, "kick_ball_change": 1,
-                "turn": 0.7, "march": 1, "side_step": 1},
+                "turn": 0.7, "march": 1, "side_step": 1, "jump": 1},
                {"groove_arms": 2, "punch": 2, "body_roll": 2, "shimmy": 1.2, "arm_wave": 1.2, "arm_pump": 1}),
     "breakbeat": ({"bounce": 2, "kick_ball_change": 2.5, "jump": 2, "squat_drop": 2, "turn": 1.5,
                    "side_step": 1, "march": 1, "hip_sway": 0.5},
@@ -39,15 +41,27 @@ VOCABULARY: dict[str, tuple[dict, dict]] = {
              "march": 1.2, "hip_sway": 1},
             {"clap": 2.5, "arm_wave": 1.5, "groove_arms": 2, "arms_up": 1.5, "arm_pump": 1, "punch": 0.7}),
     "latin": ({"hip_sway": 3, "step_touch": 2.5, "side_step": 1.5, "turn": 1.5, "bounce": 1.5, "march": 1,
-               "grapevine": 1},
+               "grapevine": 1, "jump": 0.7},
               {"shimmy": 2.5, "groove_arms": 2, "arm_wave": 1.5, "clap": 1.2, "body_roll": 1, "arms_up": 0.7}),
     "funk": ({"bounce": 2.5, "kick_ball_change": 2, "side_step": 1.5, "step_touch": 1.5, "grapevine": 1,
-              "squat_drop": 1, "turn": 1, "hip_sway": 0.5},
+              "squat_drop": 1, "turn": 1, "hip_sway": 0.5, "jump": 1.2},
              {"shimmy": 2, "punch": 1.5, "body_roll": 1.5, "groove_arms": 2, "clap": 1.5, "arm_pump": 1,
               "arm_wave": 0.4}),
     "waltz": ({"box_step": 4, "hip_sway": 1.5, "turn": 2, "step_touch": 1.5, "march": 0.7},
               {"waltz_frame": 3, "arm_wave": 2, "groove_arms": 1}),
 }
+# Section moods: in drops the big moves are favoured and the calm ones set aside, in
+# breakdowns the other way round (weights multiply the style's vocabulary), so drops are
+# the most energetic sections and breakdowns the calmest.
+DROP_WEIGHT = {"jump": 4.0, "turn": 1.5, "grapevine": 2.0, "side_step": 1.8, "kick_ball_change": 1.5,
+               "squat_drop": 1.2, "step_touch": 0.8, "bounce": 0.3, "hip_sway": 0.3,
+               "punch": 2.5, "arm_pump": 2.5, "clap": 2.0, "arms_up": 1.5, "shimmy": 0.8,
+               "arm_wave": 0.5, "body_roll": 0.4, "groove_arms": 0.3}
+BREAKDOWN_WEIGHT = {"march": 0.3, "step_touch": 0.6, "bounce": 1.5, "hip_sway": 1.5, "box_step": 1.2,
+                    "body_roll": 1.5, "arm_wave": 1.3, "groove_arms": 1.2, "waltz_frame": 1.2}
+SECTION_WEIGHT = {"drop": DROP_WEIGHT, "breakdown": BREAKDOWN_WEIGHT}
+ACCENT_PROB = 0.6          # share of drops that open with the freeze hit
+ACCENT_BEATS = 2           # the hit lands on the downbeat and is released by the third beat
 # Arm work that goes with footwork which moves the whole body.
 COMPATIBLE_UPPER = {
     "turn": ("groove_arms", "arms_up", "arm_wave", "waltz_frame", "shimmy"),
@@ -79,9 +93,10 @@ def _fits(name: str, energy: float) -> bool:
     return lo - 1e-9 <= energy <= hi + 1e-9
 
 
-def _choose(rng, vocab: dict, dancer: Dancer, energy: float, allowed=None) -> str:
-    weights = {k: w * dancer.prefs.get(k, 1.0) for k, w in vocab.items()
-               if _fits(k, energy) and (allowed is None or k in allowed)}
+def _choose(rng, vocab: dict, dancer: Dancer, energy: float, allowed=None, section: str = "") -> str:
+    mood = SECTION_WEIGHT.get(section, {})
+    weights = {k: w * dancer.prefs.get(k, 1.0) * mood.get(k, 1.0)
+               for k, w in vocab.items() if _fits(k, energy) and (allowed is None or k in allowed)}
     if not weights:
         weights = {k: w for k, w in vocab.items() if allowed is None or k in allowed} or {"groove_arms": 1.0}
     return _pick(rng, weights)
@@ -120,7 +135,7 @@ def _march_direction(rng, st: Stage) -> tuple[float, float]:
 def _params(rng, name: str, st: Stage, n: int, side: int, energy: float, bpm: float) -> Params:
     m = MOVES[name]
     speeds = [s for s in m.speeds if not (s > 1 and bpm > 108)]
-    p = Params(amp=st.d.amp * (0.4 + 0.8 * energy), side=side, speed=float(rng.choice(speeds)),
+    p = Params(amp=st.d.amp * (0.25 + 1.1 * energy), side=side, speed=float(rng.choice(speeds)),
                variant=int(rng.integers(m.variants)))
     if m.part == "upper":
         p.amp *= st.d.arm_amp
@@ -139,6 +154,20 @@ def _lower_ok(name: str, st: Stage, n: int, p: Params) -> bool:
     return not MOVES[name].travels or _inside(st.center + _travel(name, st, n, p))
 
 
+def _accent(st: Stage, plan: TrackPlan, rng, bar: int, side: int, energy: float) -> dict:
+    """A drop's first bar: freeze hit and hit pose on the downbeat, released within
+    ACCENT_BEATS, then jumps (bounces in styles without jumps) to the end of the bar."""
+    lower_vocab, upper_vocab = VOCABULARY[plan.style.name]
+    t0, rest = bar * plan.meter, plan.meter - ACCENT_BEATS
+    for name in ("freeze", "hit_pose"):
+        MOVES[name].fn(st, t0, ACCENT_BEATS, _params(rng, name, st, ACCENT_BEATS, side, energy, plan.bpm))
+    lower = "jump" if "jump" in lower_vocab else "bounce"
+    upper = _choose(rng, upper_vocab, st.d, energy, COMPATIBLE_UPPER.get(lower), "drop")
+    for name in (lower, upper):
+        MOVES[name].fn(st, t0 + ACCENT_BEATS, rest, _params(rng, name, st, rest, side, energy, plan.bpm))
+    return {"lower": "freeze", "upper": "hit_pose", "then": [lower, upper]}
+
+
 def compose(plan: TrackPlan, dancer: Dancer, rng: np.random.Generator) -> tuple[Stage, list[dict]]:
     """Choreograph the whole plan; returns the stage (key tracks) and the move log per bar."""
     lower_vocab, upper_vocab = VOCABULARY[plan.style.name]
@@ -150,13 +179,17 @@ def compose(plan: TrackPlan, dancer: Dancer, rng: np.random.Generator) -> tuple[
         pos = bar - sec.start_bar
         energy = plan.bar_energy(bar)
         side = dancer.lead if rng.random() < 0.65 else -dancer.lead
-        accent = sec.name == "drop" and pos == 0 and rng.random() < 0.75
-        lower = "freeze" if accent else _choose(rng, lower_vocab, dancer, energy)
-        if not accent and pos % plan.phrase_bars >= plan.phrase_bars - 2 and energy >= 0.4 and rng.random() < 0.3:
-            lower = "turn" if ("turn" in lower_vocab and rng.random() < 0.6) or "jump" not in lower_vocab else "jump"
-        allowed = COMPATIBLE_UPPER.get(lower)
-        upper = "hit_pose" if accent else _choose(rng, upper_vocab, dancer, energy, allowed)
-        bars = 1 if accent else min(2, plan.n_bars - bar)
+        if sec.name == "drop" and pos == 0 and rng.random() < ACCENT_PROB:
+            move = _accent(st, plan, rng, bar, side, energy)
+            log.append({"bar": bar, **move, "side": side, "section": sec.name, "energy": round(energy, 3)})
+            bar += 1
+            continue
+        lower = _choose(rng, lower_vocab, dancer, energy, section=sec.name)
+        if pos % plan.phrase_bars >= plan.phrase_bars - 2 and energy >= 0.4 and rng.random() < 0.3:
+            can_jump = "jump" in lower_vocab and _fits("jump", energy)
+            lower = "turn" if ("turn" in lower_vocab and rng.random() < 0.6) or not can_jump else "jump"
+        upper = _choose(rng, upper_vocab, dancer, energy, COMPATIBLE_UPPER.get(lower), sec.name)
+        bars = min(2, plan.n_bars - bar)
         per = 2 if (lower == "box_step" and bars == 2) else 1   # the box spans two 3/4 bars
         for rep in range(bars // per):
             t0 = (bar + rep * per) * meter

@@ -26,7 +26,7 @@ import numpy as np
 from midget.data.synth import choreo, music
 from midget.errors import MidgetError
 
-VERSION = 1
+VERSION = 2          # raised whenever the same arguments give other bytes (an old corpus is rewritten)
 FPS = 60
 N_DANCERS = 10
 _SUBDIRS = ("motions", "wavs", "beats", "splits")

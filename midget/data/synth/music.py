@@ -254,6 +254,16 @@ def _filt(x: np.ndarray, kind: str, f1: float, f2: float = 0.0, order: int = 2) 
     return sosfilt(_sos(kind, round(f1, 1), round(f2, 1), order), x)
 
 
+def _filt_bus(x: np.ndarray, kind: str, f1: float) -> np.ndarray:
+    """`_filt` of a whole bus from its first sound on: a filter at rest stays at rest
+    through the silence before it, so that stretch is left at zero."""
+    start = int(np.argmax(x != 0))
+    out = np.zeros_like(x)
+    if x[start] != 0:
+        out[start:] = _filt(x[start:], kind, f1)
+    return out
+
+
 _TIME = np.arange(8 * SR) / SR
 
 
@@ -311,13 +321,18 @@ def shaker_sound(rng) -> np.ndarray:
     return _filt(rng.standard_normal(len(t)), "bandpass", 4000, 9000) * env
 
 
+@lru_cache(maxsize=256)
 def tone(freq: float, dur: float, wave: str, attack: float = 0.005, decay: float | None = None,
          release: float = 0.02, detune: float = 0.0) -> np.ndarray:
-    """One synth note: oscillator(s) with an attack/decay/release envelope."""
+    """One synth note: oscillator(s) with an attack/decay/release envelope.
+
+    Read-only and cached: songs repeat the same notes bar after bar.
+    """
     t = _t(dur + release)
     out = np.zeros_like(t)
     for d in ((0.0,) if detune == 0 else (-detune, detune)):
-        ph = (freq * (1 + d) * t) % 1.0
+        ph = freq * (1 + d) * t
+        ph = ph - np.floor(ph)               # the phase's fraction (exact, and cheaper than %)
         if wave == "sine":
             out += np.sin(2 * np.pi * ph)
         elif wave == "square":
@@ -328,7 +343,9 @@ def tone(freq: float, dur: float, wave: str, attack: float = 0.005, decay: float
     if decay is not None:
         env = env * np.exp(-t / decay)
     env = env * np.clip((dur + release - t) / release, 0.0, 1.0)
-    return out * env / (1 if detune == 0 else 2)
+    out = out * env / (1 if detune == 0 else 2)
+    out.setflags(write=False)
+    return out
 
 
 def _vel(ch: str) -> float:
@@ -434,25 +451,48 @@ def _render_bass(plan: TrackPlan, mix: _Mixer):
 
 
 def _pad_voices(plan: TrackPlan, bars: list[int], n: int) -> np.ndarray:
-    """Sustained chords on `bars`: three detuned-saw voices with a gliding per-bar pitch."""
-    freq = np.zeros((3, n))
-    env = np.zeros(n)
+    """Sustained chords on `bars`: three detuned-saw voices with a gliding per-bar pitch.
+
+    Oscillator phases are integrated only over the sounding samples: silent samples add
+    nothing to a running phase, so the result is the same as integrating everywhere.
+    """
     fade = int(0.15 * SR)
+    spans, pitches = [], []
     for bar in bars:
         root, tones = _chord(plan, bar)
         i0 = int(round(plan.step_time(bar, 0) * SR))
         i1 = min(int(round(plan.step_time(bar + 1, 0) * SR)), n)
         if i0 >= n:
             break
-        freq[:, i0:i1] = midi_hz([root + 24 + x for x in tones])[:, None]
-        ramp = np.minimum(np.arange(i1 - i0) / fade, 1.0) * np.minimum((i1 - i0 - np.arange(i1 - i0)) / fade, 1.0)
-        env[i0:i1] = np.maximum(env[i0:i1], ramp)
+        if i1 > i0:
+            spans.append((i0, i1))
+            pitches.append(midi_hz([root + 24 + x for x in tones]))
     out = np.zeros(n)
+    if not spans:
+        return out
+    lengths = [i1 - i0 for i0, i1 in spans]
+    f = np.repeat(np.stack(pitches, 1), lengths, axis=1)    # (3, S) the sounding samples' pitches
+    voices = np.zeros(f.shape[1])
+    ph, whole = np.empty_like(f), np.empty_like(f)         # reused in place
     d = plan.timbre["detune"]
     for det in (1 - d, 1 + d):
-        ph = np.cumsum(freq * det, axis=1) / SR
-        out += (2.0 * (ph % 1.0) - 1.0).sum(0)
-    return out * env * 0.5
+        np.multiply(f, det, out=ph)
+        np.cumsum(ph, axis=1, out=ph)
+        ph /= SR
+        np.floor(ph, out=whole)
+        ph -= whole
+        ph *= 2.0
+        ph -= 1.0                                           # saw in [-1, 1)
+        three = ph[0] + ph[1]
+        three += ph[2]
+        voices += three
+    k = 0
+    for (i0, i1), m in zip(spans, lengths):
+        u = np.arange(m)
+        ramp = np.minimum(u / fade, 1.0) * np.minimum((m - u) / fade, 1.0)
+        out[i0:i1] = voices[k:k + m] * ramp * 0.5
+        k += m
+    return out
 
 
 def _render_chords(plan: TrackPlan, mix: _Mixer):
@@ -556,7 +596,7 @@ def render_track(plan: TrackPlan, rng: np.random.Generator) -> tuple[np.ndarray,
                "lead": 3500.0}
     for b, fc in cutoffs.items():
         if b in buses:
-            buses[b] = _filt(buses[b], "lowpass", fc)
+            buses[b] = _filt_bus(buses[b], "lowpass", fc)
     gains = {"drums": 1.0, "bass": 0.7, "pad": 0.6, "stab": 0.7, "lead": 0.6, "fx": 0.5}
     out = np.zeros(n)
     for name, buf in sorted(buses.items()):
