@@ -44,7 +44,8 @@ def register(sub) -> None:
     gpt = stages.add_parser("gpt", help="stage 2: music extractor + cross-conditional GPT (beat-align loss)",
                             description="Train the music extractor and the GPT over a frozen stage-1 VQ-VAE; "
                             "writes RUN_DIR/bundle, a complete model for generate, render and live. "
-                            "The preset comes from the VQ-VAE run.")
+                            "The preset comes from the VQ-VAE run, and the motion is mirrored/rotated exactly when "
+                            "stage 1 trained that way.")
     _common(gpt, preset=False)
     gpt.add_argument("--vqvae", required=True, metavar="RUN_DIR", help="a finished `train vqvae` run directory")
     _stage2(gpt)

@@ -16,6 +16,13 @@ statistics; resumable) and, when training ends, ``bundle/``: the complete model
 (`midget.bundle`), which `load_bundle(RUN_DIR/bundle)` and the CLI's --bundle take.
 Validation reports CE, code accuracy and the Beat Align Score of free-running
 generations (`DanceSession`) on the val songs.
+
+Augmentation follows stage 1: the motion is mirrored/rotated only when the VQ-VAE was
+trained on mirrored/rotated motion. Motion is kept in the world frame, so a rotated
+dance is motion a VQ-VAE trained without augmentation never saw; its codes for it are
+codes it gives no real dance, and a GPT taught on them learns another code language
+than the one generation speaks (on the tiny synthetic corpus: teacher-forced CE 0.65
+on rotated windows against 2.1 on the real ones, and dances that ignore the music).
 """
 
 from __future__ import annotations
@@ -119,6 +126,7 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
     if not resume and L.latest_checkpoint(out) is not None:
         raise MidgetError(f"--out {out}: already holds checkpoints (add --resume to continue)")
 
+    augment = augment and stage1_augmented(vqvae_run) is not False
     root = L.resolve_data(data, vq_cfg.preset, cache_dir, seed=tc.seed, rt=rt)
     feat_cache = out / "features" if not _writable(root) else None
     if rt.is_main:  # analyse the music once; other ranks read the cache
@@ -147,6 +155,15 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
         run.step_model = DistributedDataParallel(
             model, device_ids=[rt.local_rank] if rt.device.type == "cuda" else None)
     return run
+
+
+def stage1_augmented(vqvae_run) -> bool | None:
+    """Whether the VQ-VAE run trained on mirrored/rotated motion (the settings of its
+    latest checkpoint); None when the run keeps no checkpoint to tell."""
+    ckpt = L.latest_checkpoint(Path(vqvae_run))
+    if ckpt is None:
+        return None
+    return bool(L.read_checkpoint_config(ckpt).get("augment", True))
 
 
 def _writable(root: Path) -> bool:
