@@ -61,3 +61,23 @@ def test_beat_align_gradient_reaches_gpt_and_extractor_but_not_the_vqvae():
     opt.step()
     for k, v in vq.state_dict().items():
         assert torch.equal(v, before[k]), k
+
+
+@pytest.mark.slow
+def test_stage2_resume_continues_bit_for_bit(tmp_path):
+    from safetensors.torch import load_file
+
+    from midget.train.vqvae import train_vqvae
+
+    cache = tmp_path / "cache"
+    train_vqvae("tiny", "synthetic:12x8", tmp_path / "vq", steps=4, cache_dir=cache, progress=False)
+    G.train_gpt(tmp_path / "vq", "synthetic:12x8", tmp_path / "straight", steps=4, cache_dir=cache, progress=False)
+    G.train_gpt(tmp_path / "vq", "synthetic:12x8", tmp_path / "resumed", steps=2, cache_dir=cache, progress=False)
+    G.train_gpt(tmp_path / "vq", "synthetic:12x8", tmp_path / "resumed", steps=4, cache_dir=cache, resume=True,
+                progress=False)
+    a = load_file(str(tmp_path / "straight" / "bundle" / "model.safetensors"))
+    b = load_file(str(tmp_path / "resumed" / "bundle" / "model.safetensors"))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    with pytest.raises(Exception, match="lookahead_codes"):
+        G.train_gpt(tmp_path / "vq", "synthetic:12x8", tmp_path / "resumed", lookahead=1, steps=6,
+                    cache_dir=cache, resume=True, progress=False)

@@ -150,7 +150,7 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
     torch.manual_seed(tc.seed * 1000 + rt.rank + 1)
     run = Run(cfg, tc, rt, out, vqvae, model, model, optimizer, train, val, root, generator, settings)
     if ckpt is not None:
-        _resume(run, ckpt)
+        L.resume_run(run, ckpt, "gpt_train")
     if rt.distributed:
         run.step_model = DistributedDataParallel(
             model, device_ids=[rt.local_rank] if rt.device.type == "cuda" else None)
@@ -176,17 +176,6 @@ def _writable(root: Path) -> bool:
         return False
 
 
-def _resume(run: Run, ckpt: Path) -> None:
-    saved = json.loads(json.dumps(L.read_checkpoint_config(ckpt)))
-    current = json.loads(json.dumps(L.config_dict(run.cfg, **run.settings)))
-    saved["model"]["gpt_train"]["steps"] = run.train_cfg.steps  # the budget may grow
-    L.check_same_config(saved, current, str(ckpt / "config.json"))
-    state = L.load_checkpoint(ckpt, run.model, run.optimizer, run.rt.device)
-    run.step = int(state["step"])
-    rngs = state["rng"]
-    if len(rngs) != run.rt.world_size:
-        raise MidgetError(f"{ckpt}: saved by {len(rngs)} processes, resumed with {run.rt.world_size}")
-    L.set_rng_state(rngs[run.rt.rank], run.generator, run.rt)
 
 
 # ----------------------------------------------------------------------------- loss
@@ -278,12 +267,6 @@ def validate(run: Run, songs: int = VAL_SONGS, seconds: float = VAL_SECONDS) -> 
 
 # ----------------------------------------------------------------------------- loop
 
-def save(run: Run) -> None:
-    rng = L.gather_rng_states(L.rng_state(run.generator, run.rt), run.rt)
-    if run.rt.is_main:
-        L.save_checkpoint(run.out, run.step, run.model, run.optimizer,
-                          L.config_dict(run.cfg, **run.settings), rng)
-    run.rt.barrier()
 
 
 def export(run: Run, metrics: dict) -> Path:
@@ -322,7 +305,7 @@ def loop(run: Run, progress: bool = True, log_every: int = 10) -> dict:
                           f"acc {last_val['acc_up']:.2f}/{last_val['acc_down']:.2f}{ba}")
             rt.barrier()
         if run.step % tc.ckpt_every == 0 or run.step == tc.steps:
-            save(run)
+            L.save_run(run)
     bar.close()
     return last_val
 

@@ -291,6 +291,30 @@ def load_checkpoint(ckpt: Path, model: torch.nn.Module, optimizer: torch.optim.O
     return state
 
 
+def resume_run(run, ckpt: Path, stage_train: str) -> None:
+    """Continue `run` (a stage's Run: cfg, train_cfg, rt, model, optimizer, generator,
+    settings, step) from checkpoint `ckpt`. The step budget (cfg.<stage_train>.steps) may
+    grow; any other difference in config or settings fails naming the field."""
+    saved = json.loads(json.dumps(read_checkpoint_config(ckpt)))
+    current = json.loads(json.dumps(config_dict(run.cfg, **run.settings)))
+    saved["model"][stage_train]["steps"] = run.train_cfg.steps
+    check_same_config(saved, current, str(Path(ckpt) / "config.json"))
+    state = load_checkpoint(ckpt, run.model, run.optimizer, run.rt.device)
+    run.step = int(state["step"])
+    rngs = state["rng"]
+    if len(rngs) != run.rt.world_size:
+        raise MidgetError(f"{ckpt}: saved by {len(rngs)} processes, resumed with {run.rt.world_size}")
+    set_rng_state(rngs[run.rt.rank], run.generator, run.rt)
+
+
+def save_run(run) -> None:
+    """Checkpoint a stage's Run at its current step (rank 0 writes; every rank's RNG kept)."""
+    rng = gather_rng_states(rng_state(run.generator, run.rt), run.rt)
+    if run.rt.is_main:
+        save_checkpoint(run.out, run.step, run.model, run.optimizer, config_dict(run.cfg, **run.settings), rng)
+    run.rt.barrier()
+
+
 def config_dict(cfg: ModelConfig, **settings) -> dict:
     return {"model": cfg.to_dict(), **settings}
 

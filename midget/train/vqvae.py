@@ -79,7 +79,7 @@ def build(preset_name: str, data: str, out, steps: int | None = None, batch: int
     torch.manual_seed(tc.seed * 1000 + rt.rank + 1)
     run = Run(cfg, tc, rt, out, model, model, optimizer, train, val, generator, settings)
     if ckpt is not None:
-        _resume(run, ckpt)
+        L.resume_run(run, ckpt, "vqvae_train")
     if rt.distributed:
         run.step_model = DistributedDataParallel(
             model, device_ids=[rt.local_rank] if rt.device.type == "cuda" else None,
@@ -87,19 +87,6 @@ def build(preset_name: str, data: str, out, steps: int | None = None, batch: int
     return run
 
 
-def _resume(run: Run, ckpt: Path) -> None:
-    saved = L.read_checkpoint_config(ckpt)
-    current = L.config_dict(run.cfg, **run.settings)
-    # the step budget may grow on resume; everything else must match
-    saved_cmp = json.loads(json.dumps(saved))
-    saved_cmp["model"]["vqvae_train"]["steps"] = run.train_cfg.steps
-    L.check_same_config(saved_cmp, json.loads(json.dumps(current)), str(ckpt / "config.json"))
-    state = L.load_checkpoint(ckpt, run.model, run.optimizer, run.rt.device)
-    run.step = int(state["step"])
-    rngs = state["rng"]
-    if len(rngs) != run.rt.world_size:
-        raise MidgetError(f"{ckpt}: saved by {len(rngs)} processes, resumed with {run.rt.world_size}")
-    L.set_rng_state(rngs[run.rt.rank], run.generator, run.rt)
 
 
 # ----------------------------------------------------------------------------- validate
@@ -144,12 +131,6 @@ def train_step(run: Run) -> dict:
     return {"loss": loss.item(), **{k: v.item() for k, v in parts.items()}}
 
 
-def save(run: Run) -> None:
-    rng = L.gather_rng_states(L.rng_state(run.generator, run.rt), run.rt)
-    if run.rt.is_main:
-        L.save_checkpoint(run.out, run.step, run.model, run.optimizer,
-                          L.config_dict(run.cfg, **run.settings), rng)
-    run.rt.barrier()
 
 
 def export(run: Run) -> Path:
@@ -189,7 +170,7 @@ def loop(run: Run, progress: bool = True, log_every: int = 10) -> dict:
                           f"(world {last_val['mpjpe_world_mm']:.1f} mm), usage {usage:.0f}%")
             rt.barrier()
         if run.step % tc.ckpt_every == 0 or run.step == tc.steps:
-            save(run)
+            L.save_run(run)
     bar.close()
     return last_val
 
