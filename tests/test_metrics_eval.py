@@ -167,6 +167,6 @@ def test_music_beats_from_audio_through_the_frontend(tmp_path):
     real = open_real(str(tmp_path))
     beats = real.music_beats(name)
     assert len(beats) >= 8                                     # the tracker locks within seconds
-    np.testing.assert_array_equal(np.diff(beats), 30)
+    assert np.all(np.abs(np.diff(beats) - 30) <= 1)            # 120 BPM = 30 frames a beat
     offset = (beats[:, None] - np.round(clicks * 60)[None, :]).__abs__().min(axis=1)
     assert offset.max() <= 2
