@@ -117,14 +117,8 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
     tc = L.dataclass_replace(cfg.gpt_train, steps=steps, batch=batch, seed=seed,
                              beat_align_weight=beat_weight)
     cfg = dataclasses.replace(cfg, gpt_train=tc)
-    if tc.batch % rt.world_size:
-        raise MidgetError(f"--batch {tc.batch}: not divisible by the {rt.world_size} processes")
     out = Path(out)
-    ckpt = L.latest_checkpoint(out) if resume else None
-    if resume and ckpt is None:
-        raise MidgetError(f"--resume: no checkpoint in {L.checkpoint_root(out)}")
-    if not resume and L.latest_checkpoint(out) is not None:
-        raise MidgetError(f"--out {out}: already holds checkpoints (add --resume to continue)")
+    ckpt = L.check_run_start(out, resume, tc.batch, rt)
 
     augment = augment and stage1_augmented(vqvae_run) is not False
     root = L.resolve_data(data, vq_cfg.preset, cache_dir, seed=tc.seed, rt=rt)

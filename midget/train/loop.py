@@ -291,6 +291,20 @@ def load_checkpoint(ckpt: Path, model: torch.nn.Module, optimizer: torch.optim.O
     return state
 
 
+def check_run_start(out: Path, resume: bool, batch: int, rt: Runtime) -> Path | None:
+    """The checkpoint to resume from (None for a fresh run), after the checks every stage
+    makes: the batch splits over the processes, --resume has something to resume, and a
+    fresh run does not overwrite one."""
+    if batch % rt.world_size:
+        raise MidgetError(f"--batch {batch}: not divisible by the {rt.world_size} processes")
+    ckpt = latest_checkpoint(out)
+    if resume and ckpt is None:
+        raise MidgetError(f"--resume: no checkpoint in {checkpoint_root(out)}")
+    if not resume and ckpt is not None:
+        raise MidgetError(f"--out {out}: already holds checkpoints (add --resume to continue)")
+    return ckpt
+
+
 def resume_run(run, ckpt: Path, stage_train: str) -> None:
     """Continue `run` (a stage's Run: cfg, train_cfg, rt, model, optimizer, generator,
     settings, step) from checkpoint `ckpt`. The step budget (cfg.<stage_train>.steps) may

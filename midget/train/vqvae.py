@@ -56,14 +56,8 @@ def build(preset_name: str, data: str, out, steps: int | None = None, batch: int
     tc = L.dataclass_replace(cfg.vqvae_train, steps=steps, batch=batch, seed=seed)
     cfg = L.dataclass_replace(cfg, vqvae_train=tc)
     rt = L.setup_runtime(device)
-    if tc.batch % rt.world_size:
-        raise MidgetError(f"--batch {tc.batch}: not divisible by the {rt.world_size} processes")
     out = Path(out)
-    ckpt = L.latest_checkpoint(out) if resume else None
-    if resume and ckpt is None:
-        raise MidgetError(f"--resume: no checkpoint in {L.checkpoint_root(out)}")
-    if not resume and L.latest_checkpoint(out) is not None:
-        raise MidgetError(f"--out {out}: already holds checkpoints (add --resume to continue)")
+    ckpt = L.check_run_start(out, resume, tc.batch, rt)
 
     root = L.resolve_data(data, preset_name, cache_dir, seed=tc.seed, rt=rt)
     train = W.load_split(root, "train", tc.window, tc.stride)
