@@ -109,6 +109,7 @@ class TrainConfig:
     window: int = 240          # frames per training window (30 codes)
     stride: int = 8            # frames between window starts
     beat_align_weight: float = 1.0
+    code_noise: float = 0.0    # stage 2: chance that a previous-code input is replaced by a random code
     val_every: int = 500
     ckpt_every: int = 1000
     seed: int = 0

@@ -81,3 +81,13 @@ def test_stage2_resume_continues_bit_for_bit(tmp_path):
     with pytest.raises(Exception, match="lookahead_codes"):
         G.train_gpt(tmp_path / "vq", "synthetic:12x8", tmp_path / "resumed", lookahead=1, steps=6,
                     cache_dir=cache, resume=True, progress=False)
+
+
+def test_code_noise_replaces_the_given_fraction_of_history_codes():
+    g = torch.manual_seed(0)
+    codes = torch.randint(256, (64, 500), generator=g)
+    assert torch.equal(G.corrupt(codes, 0.0, 256), codes)
+    noisy = G.corrupt(codes, 0.3, 256)
+    assert noisy.min() >= 0 and noisy.max() < 256
+    changed = (noisy != codes).float().mean().item()
+    assert changed == pytest.approx(0.3 * (1 - 1 / 256), abs=0.005)

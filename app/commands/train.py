@@ -65,6 +65,9 @@ def _stage2(p: argparse.ArgumentParser) -> None:
                    help="0: code t hears music up to chunk t-1 (live default); 1: its own chunk (the paper)")
     p.add_argument("--beat-weight", type=float, default=None,
                    help="weight of the beat-align loss (default: the preset's; 0 turns it off)")
+    p.add_argument("--code-noise", type=float, default=None, metavar="P",
+                   help="chance that a history code is replaced by a random one in training, so the "
+                        "model has to take the beat from the music (default: the preset's)")
 
 
 def _check(args) -> None:
@@ -74,6 +77,11 @@ def _check(args) -> None:
         value = getattr(args, name, None)
         if value is not None and value < 1:
             raise MidgetError(f"--{name} must be at least 1, got {value}")
+    if getattr(args, "beat_weight", None) is not None and args.beat_weight < 0:
+        raise MidgetError(f"--beat-weight must be 0 or more, got {args.beat_weight}")
+    noise = getattr(args, "code_noise", None)
+    if noise is not None and not 0 <= noise < 1:
+        raise MidgetError(f"--code-noise must be in [0, 1), got {noise}")
 
 
 def run_vqvae(args) -> int:
@@ -93,12 +101,10 @@ def run_gpt(args) -> int:
     from midget.train.gpt import train_gpt
 
     _check(args)
-    if args.beat_weight is not None and args.beat_weight < 0:
-        from midget.errors import MidgetError
-        raise MidgetError(f"--beat-weight must be 0 or more, got {args.beat_weight}")
     r = train_gpt(args.vqvae, args.data, args.out, lookahead=args.lookahead, steps=args.steps,
                   batch=args.batch, device=args.device, resume=args.resume, cache_dir=args.cache,
-                  seed=args.seed, beat_weight=args.beat_weight, progress=not args.no_progress)
+                  seed=args.seed, beat_weight=args.beat_weight, code_noise=args.code_noise,
+                  progress=not args.no_progress)
     ba = f", BA {r['ba']:.3f}" if "ba" in r else ""
     print(f"step {r['step']}: val CE {r.get('ce_up', float('nan')):.3f}/{r.get('ce_down', float('nan')):.3f}{ba}; "
           f"bundle {r['bundle']}")
@@ -124,7 +130,7 @@ def run_all(args) -> int:
     r = train_gpt(vq_dir, args.data, gpt_dir, lookahead=args.lookahead, steps=args.steps, batch=args.batch,
                   device=args.device, resume=args.resume and (gpt_dir / "checkpoints").is_dir(),
                   cache_dir=args.cache, seed=args.seed, beat_weight=args.beat_weight,
-                  progress=not args.no_progress)
+                  code_noise=args.code_noise, progress=not args.no_progress)
     ba = f", BA {r['ba']:.3f}" if "ba" in r else ""
     print(f"stage 2: val CE {r.get('ce_up', float('nan')):.3f}/{r.get('ce_down', float('nan')):.3f}{ba}; "
           f"bundle {r['bundle']}")

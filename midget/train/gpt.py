@@ -66,12 +66,21 @@ class MusicToDance(nn.Module):
         self.register_buffer("feat_mean", torch.zeros(d))
         self.register_buffer("feat_std", torch.ones(d))
 
-    def forward(self, feats: torch.Tensor, up: torch.Tensor, down: torch.Tensor):
+    def forward(self, feats: torch.Tensor, up: torch.Tensor, down: torch.Tensor, code_noise: float = 0.0):
         """feats (B, W, D) raw frontend features, codes (B, N) -> logits for chunks 1..N-1."""
         tokens = self.music((feats - self.feat_mean) / self.feat_std)              # (B, N, M)
         music_in, up_in, down_in, up_t, down_t = self.gpt.teacher_forcing(tokens, up, down)
+        if code_noise > 0:  # corrupted history: the beat has to come from the music
+            up_in = corrupt(up_in, code_noise, self.gpt.cfg.n_codes_up)
+            down_in = corrupt(down_in, code_noise, self.gpt.cfg.n_codes_down)
         logits_up, logits_down = self.gpt(music_in, up_in, down_in)                # (B, N-1, K)
         return logits_up, logits_down, up_t, down_t
+
+
+def corrupt(codes: torch.Tensor, p: float, n_codes: int) -> torch.Tensor:
+    """codes (B, T) with each entry replaced, with probability p, by a uniformly random code."""
+    hit = torch.rand(codes.shape, device=codes.device) < p                        # (B, T)
+    return torch.where(hit, torch.randint_like(codes, n_codes), codes)
 
 
 @dataclass
@@ -105,7 +114,8 @@ def stage2_config(vq_cfg: ModelConfig, preset_cfg: ModelConfig, lookahead: int) 
 
 def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = None,
           batch: int | None = None, device: str = "cpu", resume: bool = False, cache_dir=None,
-          augment: bool = True, seed: int | None = None, beat_weight: float | None = None) -> Run:
+          augment: bool = True, seed: int | None = None, beat_weight: float | None = None,
+          code_noise: float | None = None) -> Run:
     from midget.config import preset
 
     rt = L.setup_runtime(device)
@@ -115,7 +125,7 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
         raise MidgetError(f"--lookahead must be 0 or 1, got {lookahead}")
     cfg = stage2_config(vq_cfg, preset(vq_cfg.preset), lookahead)
     tc = L.dataclass_replace(cfg.gpt_train, steps=steps, batch=batch, seed=seed,
-                             beat_align_weight=beat_weight)
+                             beat_align_weight=beat_weight, code_noise=code_noise)
     cfg = dataclasses.replace(cfg, gpt_train=tc)
     out = Path(out)
     ckpt = L.check_run_start(out, resume, tc.batch, rt)
@@ -180,7 +190,8 @@ def batch_loss(run: Run, raw: torch.Tensor, feats: torch.Tensor, beats: torch.Te
     vq, tc = run.vqvae, run.train_cfg
     with torch.no_grad():
         up, down = vq.encode(vq.normalisation.apply(W.raw_to_features(raw)))       # (B, N)
-    logits_up, logits_down, up_t, down_t = (model or run.step_model)(feats, up, down)
+    noise = tc.code_noise if model is None else 0.0  # validation sees clean history
+    logits_up, logits_down, up_t, down_t = (model or run.step_model)(feats, up, down, noise)
     ce_up = F.cross_entropy(logits_up.flatten(0, 1).float(), up_t.flatten())
     ce_down = F.cross_entropy(logits_down.flatten(0, 1).float(), down_t.flatten())
     total = ce_up + ce_down
@@ -307,10 +318,10 @@ def loop(run: Run, progress: bool = True, log_every: int = 10) -> dict:
 def train_gpt(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = None,
               batch: int | None = None, device: str = "cpu", resume: bool = False, cache_dir=None,
               augment: bool = True, seed: int | None = None, beat_weight: float | None = None,
-              progress: bool = True) -> dict:
+              code_noise: float | None = None, progress: bool = True) -> dict:
     """Train (or resume) stage 2; returns the last validation metrics and the bundle path."""
     run = build(vqvae_run, data, out, lookahead, steps, batch, device, resume, cache_dir, augment,
-                seed, beat_weight)
+                seed, beat_weight, code_noise)
     try:
         metrics = loop(run, progress)
         bundle = export(run, metrics)
