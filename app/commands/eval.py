@@ -37,6 +37,9 @@ def register(sub) -> None:
     p.add_argument("--energy", choices=ENERGY_MODES, default="faithful",
                    help="energy expenditure as in the reference code (faithful, comparable with "
                    "published numbers) or with its precedence slip fixed (corrected)")
+    p.add_argument("--baselines", action="store_true",
+                   help="with a model bundle and aistpp: data, add rows for random codes through the "
+                        "bundle's decoder and nearest-music retrieval of a training dance")
     p.add_argument("--skip-beats", action="store_true",
                    help="do not look up music beats (BA and BC become n/a)")
     p.set_defaults(func=run)
@@ -100,15 +103,45 @@ def _plots(generated: dict, beats: dict, out_dir: Path) -> int:
     return len(generated)
 
 
+def baseline_rows(spec: str, real, generated: dict) -> dict:
+    """label -> dances of the baselines (midget.metrics.baselines) for the evaluated songs."""
+    from midget.bundle import load_bundle
+    from midget.data.aistpp import AISTDataset
+    from midget.metrics import baselines as B
+    from midget.train.loop import default_cache_dir
+
+    bundle = load_bundle(spec)
+    lengths = {n: len(j) for n, j in generated.items()}
+    train_names = [n for n in AISTDataset(real.root).names("train") if n in real.reference]
+    if not train_names:
+        raise MidgetError(f"{real.root}: no training sequences for the retrieval baseline")
+    songs = {n: real.music_file(n) for n in generated}
+    retrieved, _ = B.retrieval_dances(songs, lengths, {n: real.reference[n] for n in train_names},
+                                      {n: real.music_file(n) for n in train_names},
+                                      bundle.cfg.features, default_cache_dir() / "features")
+    return {"Random codes": B.random_code_dances(bundle, lengths),
+            "Retrieval (nearest music)": retrieved}
+
+
 def run(args) -> int:
     from midget.metrics.sources import generated_beats, evaluate_against, open_real
 
     if args.fps is not None and args.fps <= 0:
         raise MidgetError(f"--fps must be positive, got {args.fps}")
+    if args.baselines and not args.real.startswith("aistpp:"):
+        raise MidgetError("--baselines needs --real aistpp:PATH (its train split is the retrieval pool)")
     real = open_real(args.real, args.split, args.up, args.fps, progress=_progress("real"))
     generated = _generated(args, real)
+    if args.baselines and not (_is_bundle(Path(args.generated)) or not Path(args.generated).exists()):
+        raise MidgetError(f"{args.generated}: --baselines needs a model bundle (its decoder makes the random-code row)")
     report = evaluate_against(generated, real, energy=args.energy, with_beats=not args.skip_beats,
                               label=f"Generated ({Path(args.generated).name})")
+    if args.baselines:
+        for label, dances in baseline_rows(args.generated, real, generated).items():
+            extra = evaluate_against(dances, real, energy=args.energy, with_beats=not args.skip_beats,
+                                     label=label)
+            report.rows[label] = extra.rows[label]
+            report.per_sequence += [r for r in extra.per_sequence if r["row"] == label]
     print(report.table())
     missing = report.settings["without_music"]
     split = args.split if args.real.startswith("aistpp:") else "every file"
