@@ -1,10 +1,13 @@
-"""`midget data synth`: write the built-in synthetic corpus (AIST++ layout)."""
+"""`midget data synth`: write the built-in synthetic corpus (AIST++ layout);
+`midget data import-bvh`: import real motion capture as a corpus with music on its tempo map."""
 
 import time
 
+import numpy as np
+
 
 def register(sub) -> None:
-    p = sub.add_parser("data", help="datasets: generate the synthetic corpus",
+    p = sub.add_parser("data", help="datasets: generate the synthetic corpus, import motion capture",
                        description="Dataset tools.")
     dsub = p.add_subparsers(dest="data_command", metavar="ACTION")
     s = dsub.add_parser(
@@ -23,6 +26,22 @@ def register(sub) -> None:
                    help="processes rendering tracks in parallel (default 1)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=run_synth)
+    b = dsub.add_parser(
+        "import-bvh", help="import real motion capture (BVH) with music on its tempo map",
+        description="Retarget every SUBJECT_TRIAL.bvh of DIR onto SMPL-24 (SMPL bone lengths, "
+        "feet on the floor, 60 fps) and write an AIST++-layout corpus: motions/NAME.pkl, "
+        "wavs/MUSIC.wav (synthetic accompaniment played on the dancers' own kinematic beats, "
+        "one per trial), beats/NAME.json, splits by whole trials (13-15 test, 11-12 val) and "
+        "manifest.json with the retargeting error of every file.")
+    b.add_argument("dir", metavar="DIR", help="directory of .bvh files named SUBJECT_TRIAL.bvh")
+    b.add_argument("--out", required=True, help="output corpus directory (new, empty or an earlier import)")
+    b.add_argument("--name-map", default="cmu", help="source joint names (default cmu: the CMU/Daz skeleton)")
+    b.add_argument("--style", default="latin", help="music style of the accompaniment (default latin)")
+    b.add_argument("--seed", type=int, default=0, help="random seed of the music (default 0)")
+    b.add_argument("--preview", metavar="PNG", default=None,
+                   help="also render the first file's middle frame, source beside result, to this PNG")
+    b.add_argument("--quiet", action="store_true", help="no progress bar")
+    b.set_defaults(func=run_import_bvh)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
@@ -38,3 +57,52 @@ def run_synth(args) -> int:
                           progress=not args.quiet, workers=max(1, args.workers))
     print(f"wrote {out}: {args.count} dances of {args.seconds:g} s in {time.perf_counter() - t:.1f} s")
     return 0
+
+
+def run_import_bvh(args) -> int:
+    from midget.data.realmotion import get_name_map, import_bvh_dir
+
+    get_name_map(args.name_map)
+    if args.preview and not args.preview.lower().endswith(".png"):
+        from midget.errors import MidgetError
+        raise MidgetError(f"--preview {args.preview}: expected a .png file name")
+    report = import_bvh_dir(args.dir, args.out, name_map=args.name_map, style=args.style, seed=args.seed,
+                            progress=not args.quiet)
+    for t in report["trials"]:
+        hits = ", ".join(f"{v:.2f}" for v in t["beat_hit_rate_2f"].values())
+        print(f"trial {t['trial']:02d}: {t['bpm']:.1f} BPM, motion beats within 2 frames of a music beat: {hits}")
+    err = report["retarget_error_mm"]
+    print(f"wrote {report['out']}: {len(report['sequences'])} sequences, {len(report['trials'])} trials; "
+          f"retargeting error mean {err['mean']:.1f} mm, max {err['max']:.1f} mm; {report['seconds_taken']:.1f} s")
+    if args.preview:
+        first = report["sequences"][0]["file"]
+        preview_png(f"{args.dir}/{first}", args.preview, args.name_map)
+        print(f"wrote {args.preview}: {first}, source (left) and SMPL result (right)")
+    return 0
+
+
+def preview_png(bvh_path, png_path, name_map: str = "cmu", frame: int | None = None,
+                size: tuple[int, int] = (640, 400)) -> None:
+    """Render one frame of a BVH file's source joints beside its SMPL retarget (headless)."""
+    from PIL import Image
+
+    from app.renderer import Camera, Renderer, Style
+    from midget.data.realmotion import retarget_file
+    from midget.errors import MidgetError
+
+    r = retarget_file(bvh_path, name_map)
+    k = len(r.joints) // 2 if frame is None else frame
+    src, out = r.source[k], r.joints[k].astype(np.float64)
+    across = out[1] - out[2]                                 # the result's hips, right to left
+    yaw = np.arctan2(across[2], across[0])                   # turn the hips onto +x: facing the camera (+z)
+    c, s = np.cos(yaw), np.sin(yaw)
+    turn = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    poses = [(p - np.array([out[0, 0], 0.0, out[0, 2]])) @ turn.T for p in (src, out)]
+    with Renderer.headless(*size, style=Style(floor_y=0.0), camera=Camera(), samples=4) as ren:
+        ren.camera.frame_row(2, ren.style.spacing, size[0] / size[1])
+        ren.draw(poses, colors=[(0.55, 0.6, 0.7), (1.0, 0.55, 0.2)])
+        rgb = ren.read_rgb()
+    try:
+        Image.fromarray(rgb).quantize(256).save(png_path, optimize=True)  # a palette keeps it small
+    except OSError as exc:
+        raise MidgetError(f"{png_path}: cannot write ({exc.strerror})") from None

@@ -25,6 +25,7 @@ from midget.audio.features import BEAT_FLAG, MusicFrontend, column
 from midget.config import FeatureConfig
 from midget.data import windows as W
 from midget.data.aistpp import AISTDataset
+from midget.data.mix import window_probabilities
 from midget.errors import MidgetError
 from midget.metrics.beats import beat_frames_from_flags, load_beats_json
 
@@ -86,7 +87,7 @@ class PairedWindows:
     def sample(self, batch: int, generator: torch.Generator, augmentation: bool = True):
         """Random (raw (B, W, 24, 3), feats (B, W, D), beats (B, W)); the motion augmented
         by mirror/rotation (the music stays: a mirrored dance fits the same song)."""
-        ks = torch.randint(len(self), (batch,), generator=generator)
+        ks = self.motion.draw(batch, generator)
         raw, feats, beats = self._get(ks)
         if augmentation:
             raw = W.augment(raw, generator)
@@ -118,4 +119,6 @@ def load_paired(root, split: str, window: int, stride: int, cfg: FeatureConfig,
         raws.append(W.joints_to_raw(torch.as_tensor(seq.joints[:n], dtype=torch.float64)).float())
         feats.append(f[:n])
         beats.append(beat_target(frames, n))
-    return PairedWindows(raws, feats, beats, names, window, stride, f"{root} ({split} split)")
+    paired = PairedWindows(raws, feats, beats, names, window, stride, f"{root} ({split} split)")
+    paired.motion.weights = window_probabilities(root, names, [i for i, _ in paired.motion.index])
+    return paired

@@ -43,6 +43,7 @@ import numpy as np
 import torch
 
 from midget import skeleton
+from midget.data.mix import window_probabilities
 from midget.errors import MidgetError
 
 UP_DIM = 3 * len(skeleton.UPPER)      # 45
@@ -173,6 +174,7 @@ class MotionWindows:
         self.window, self.stride, self.names = window, stride, list(names)
         self.raws = [r.float() for r in raws]
         self.index = [(i, s) for i, r in enumerate(self.raws) for s in window_starts(len(r), window, stride)]
+        self.weights: torch.Tensor | None = None  # (N,) per-window sampling probabilities; None = uniform
         if not self.index:
             longest = max((len(r) for r in self.raws), default=0)
             raise MidgetError(f"{where}: no sequence is at least {window} frames long "
@@ -197,10 +199,16 @@ class MotionWindows:
     def raw_batch(self, ks) -> torch.Tensor:
         return torch.stack([self.raw_window(int(k)) for k in ks])  # (B, W, 24, 3)
 
+    def draw(self, batch: int, generator: torch.Generator) -> torch.Tensor:
+        """Random window indices (B,), with replacement: uniform, or by `weights` (a mixed corpus)."""
+        if self.weights is None:
+            return torch.randint(len(self.index), (batch,), generator=generator)
+        return torch.multinomial(self.weights, batch, replacement=True, generator=generator)
+
     def sample(self, batch: int, generator: torch.Generator, norm: Normalisation,
                augmentation: bool = True) -> torch.Tensor:
         """A random batch (with replacement) of normalised features (B, W, 72)."""
-        ks = torch.randint(len(self.index), (batch,), generator=generator)
+        ks = self.draw(batch, generator)
         raw = self.raw_batch(ks)
         if augmentation:
             raw = augment(raw, generator)
@@ -221,5 +229,7 @@ def load_split(root, split: str, window: int, stride: int) -> MotionWindows:
     if not names:
         raise MidgetError(f"{Path(root) / 'splits' / f'crossmodal_{split}.txt'}: the {split} split is empty")
     seqs = [ds.load(n) for n in names]
-    return MotionWindows.from_joints([s.joints for s in seqs], names, window, stride,
-                                     where=f"{root} ({split} split)")
+    windows = MotionWindows.from_joints([s.joints for s in seqs], names, window, stride,
+                                        where=f"{root} ({split} split)")
+    windows.weights = window_probabilities(root, names, [i for i, _ in windows.index])
+    return windows

@@ -32,7 +32,7 @@ import torch
 import torch.distributed as dist
 from safetensors.torch import load_file, save_file
 
-from midget.config import ModelConfig
+from midget.config import ModelConfig, load_config
 from midget.errors import MidgetError
 
 
@@ -110,11 +110,17 @@ def default_cache_dir() -> Path:
 
 def resolve_data(spec: str, preset_name: str, cache_dir: Path | None = None, seed: int = 0,
                  rt: Runtime | None = None, progress: bool = True) -> Path:
-    """`synthetic[:COUNTxSECONDS]`, `aistpp:PATH` or a directory -> an AIST++-layout directory.
+    """`synthetic[:COUNTxSECONDS]`, `aistpp:PATH`, a directory or `mix:SPEC1=W1,SPEC2=W2`
+    -> an AIST++-layout directory.
 
     The synthetic corpus is generated once into the cache directory (by rank 0 under
-    DDP; the others wait) and reused afterwards.
+    DDP; the others wait) and reused afterwards. A mix (`midget.data.mix`) resolves each
+    source and links them into one directory whose windows are sampled by the weights.
     """
+    if spec.startswith("mix:"):
+        from midget.data.mix import resolve_mix
+        return resolve_mix(spec, lambda s: resolve_data(s, preset_name, cache_dir, seed, rt, progress),
+                           Path(cache_dir or default_cache_dir()), rt)
     if spec == "synthetic" or spec.startswith("synthetic:"):
         count, seconds = SYNTHETIC_DEFAULTS.get(preset_name, SYNTHETIC_DEFAULTS["small"])
         if spec.startswith("synthetic:"):
@@ -310,6 +316,9 @@ def resume_run(run, ckpt: Path, stage_train: str) -> None:
     settings, step) from checkpoint `ckpt`. The step budget (cfg.<stage_train>.steps) may
     grow; any other difference in config or settings fails naming the field."""
     saved = json.loads(json.dumps(read_checkpoint_config(ckpt)))
+    if isinstance(saved.get("model"), dict):  # fields added since the checkpoint take their defaults
+        model = load_config(ModelConfig, saved["model"], f"{Path(ckpt) / 'config.json'}: model")
+        saved["model"] = json.loads(json.dumps(model.to_dict()))
     current = json.loads(json.dumps(config_dict(run.cfg, **run.settings)))
     saved["model"][stage_train]["steps"] = run.train_cfg.steps
     check_same_config(saved, current, str(Path(ckpt) / "config.json"))

@@ -19,6 +19,8 @@ from functools import lru_cache
 import numpy as np
 from scipy.signal import butter, sosfilt
 
+from midget.errors import MidgetError
+
 SR = 30720
 STEPS_PER_BEAT = 4
 
@@ -198,8 +200,26 @@ def _choice(rng: np.random.Generator, options) -> object:
     return names[int(rng.choice(len(names), p=np.asarray(probs) / sum(probs)))]
 
 
-def plan_track(style: Style, seconds: float, rng: np.random.Generator) -> TrackPlan:
-    """Tempo, beat grid, song form and harmony of one track."""
+def _given_grid(beats, seconds: float, meter: int) -> tuple[np.ndarray, np.ndarray]:
+    """A caller's beat times (s), checked and extended at their last beat period so the
+    grid covers the track and two bars past it; returns (beat times, inter-beat intervals)."""
+    b = np.asarray(beats, dtype=np.float64).reshape(-1)
+    if len(b) < 2 or not np.isfinite(b).all() or b[0] < 0 or np.any(np.diff(b) <= 0):
+        raise MidgetError("beat times must be at least two increasing, finite, non-negative seconds")
+    last = b[-1] - b[-2]
+    more = max(0, int(np.ceil((seconds - b[-1]) / last))) + 2 * meter + 2
+    b = np.concatenate([b, b[-1] + last * np.arange(1, more + 1)])
+    return b, np.diff(b)
+
+
+def plan_track(style: Style, seconds: float, rng: np.random.Generator, beats=None) -> TrackPlan:
+    """Tempo, beat grid, song form and harmony of one track.
+
+    `beats` (seconds, increasing) replaces the planned beat grid with a given one, e.g.
+    a dance's own tempo map: the track is then played on those beats (extended at the
+    last beat period past the end), its `bpm` is the median tempo and `drift` is 0.
+    The random draws are the same either way.
+    """
     bpm = float(rng.uniform(*style.bpm))
     swing = float(rng.uniform(*style.swing))
     drift = float(rng.uniform(0.01, 0.03)) if rng.random() < style.drift_prob else 0.0
@@ -211,6 +231,10 @@ def plan_track(style: Style, seconds: float, rng: np.random.Generator) -> TrackP
     cycle = rng.uniform(16, 48)  # beats per drift cycle
     ibi = period * (1.0 + drift * np.sin(2 * np.pi * k / cycle + phase))
     beat_times = offset + np.concatenate([[0.0], np.cumsum(ibi[:-1])])
+    if beats is not None:
+        beat_times, ibi = _given_grid(beats, seconds, style.meter)
+        inside = ibi[beat_times[:-1] < seconds]
+        bpm, drift = 60.0 / float(np.median(inside if len(inside) else ibi)), 0.0
 
     bars_needed = int(np.ceil(np.searchsorted(beat_times, seconds) / style.meter)) + 1
     phrase_bars = 8 if (bars_needed >= 24 and rng.random() < 0.5) else 4
