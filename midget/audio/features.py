@@ -45,12 +45,25 @@ the training stage computes statistics and stores them with the model.
   locks). The grid predicts its beats, so a flag can come slightly before
   the attack. Flags stop `beat_hold_s` after the audio goes silent.
   `beat_phase_window` = 0 keeps aubio's grid and tempo as they are.
+  That is `beat_tracker = "grid"`, the default. `beat_tracker = "pll"`
+  flags the beats of a phase-locked loop instead (`BeatPLL`): aubio's tempo,
+  folded into [beat_bpm_min, 2 beat_bpm_min), only starts it (and restarts
+  it when it disagrees for long and fits the onsets better); the loop's own
+  detection function sums the power rise of three bands below 5 kHz, each
+  divided by its slow running mean. At every beat the error between the
+  predicted beat and the detection peak nearby corrects the phase and the
+  period (proportional + integral), so a drifting tempo is followed with no
+  lag; without onset evidence (a breakdown) the loop keeps its period and
+  phase, a flywheel, and re-locks on the first strong onset when the drums
+  return; an off-beat lock is left when two halves of the last 8 beats
+  agree on another phase. No flags before the loop locks (about 3 s).
 - ``beat_sin``, ``beat_cos``  the beat phase (from the last beat, phase 0, to
   the predicted next one, phase 1, at the end of the frame) as sin/cos of
   2 pi phase; both 0 before the first beat and while beat flags are held off
   by silence.
 - ``tempo``  the beat grid's BPM (aubio's estimate, folded up to at least
-  `beat_bpm_min`) / 120 (0 before an estimate): see `bpm_of`.
+  `beat_bpm_min`) / 120 (0 before an estimate): see `bpm_of`. With the
+  "pll" tracker, the loop's period as BPM (0 until it locks).
 - ``tempo_conf`` aubio's tempo confidence.
 - ``tempogram_<bpm>`` causal tempogram: the normalised autocorrelation
   (mean removed over the window, divided by the lag-0 energy, so in [-1, 1])
@@ -75,7 +88,7 @@ import soxr
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy.signal import lfilter
 
-from midget.audio.beatphase import BeatGrid, PowerFlux
+from midget.audio.beatphase import BandFlux, BeatGrid, BeatPLL, PowerFlux
 from midget.audio.io import RESAMPLE_QUALITY, load_audio
 from midget.config import FeatureConfig
 from midget.errors import MidgetError
@@ -90,6 +103,7 @@ ENVELOPE_FLOOR = 1e-6       # mean square onset-envelope deviation below which t
 MFCC_FILTERS = 40
 BEAT_FLAG = "beat"
 ONSET_FLAG = "onset"
+BEAT_TRACKERS = ("grid", "pll")   # FeatureConfig.beat_tracker
 
 
 # ---------------------------------------------------------------- names and layout
@@ -126,12 +140,15 @@ def column(cfg: FeatureConfig | None, name: str) -> int:
         raise MidgetError(f"unknown feature {name!r}; known: {names[0]} ... {names[-1]}") from None
 
 
-def fold_bpm(bpm: float, bpm_min: float) -> float:
-    """`bpm` doubled until it is at least `bpm_min` (0 and non-finite stay as they are)."""
+def fold_bpm(bpm: float, bpm_min: float, bpm_max: float = np.inf) -> float:
+    """`bpm` doubled until it is at least `bpm_min`, then halved while it is at least
+    `bpm_max` (give bpm_max > 2 bpm_min; 0 and non-finite stay as they are)."""
     if not (np.isfinite(bpm) and bpm > 0 and bpm_min > 0):
         return bpm
     while bpm < bpm_min:
         bpm *= 2.0
+    while bpm >= bpm_max:
+        bpm /= 2.0
     return bpm
 
 
@@ -219,6 +236,9 @@ class MusicFrontend:
         self.cfg = cfg = cfg or FeatureConfig()
         if cfg.sample_rate % cfg.hop:
             raise MidgetError(f"feature config: hop {cfg.hop} must divide sample_rate {cfg.sample_rate}")
+        if cfg.beat_tracker not in BEAT_TRACKERS:
+            raise MidgetError(f"feature config: unknown beat_tracker {cfg.beat_tracker!r}; "
+                              f"known: {', '.join(BEAT_TRACKERS)}")
         self.names = feature_names(cfg)
         self.dim = len(self.names)
         self.fps = cfg.fps
@@ -254,9 +274,12 @@ class MusicFrontend:
         self._onset_last = self._onset.get_last()
         self._beat_last = self._tempo.get_last()
         self._have_beat = False
+        pll = cfg.beat_tracker == "pll"
         self._grid = BeatGrid(2, cfg.beat_phase_window, cfg.beat_phase_margin) \
-            if cfg.beat_phase_window > 0 else None
+            if cfg.beat_phase_window > 0 and not pll else None
         self._power_flux = PowerFlux(sr, cfg.win)
+        self._pll = BeatPLL(cfg.fps) if pll else None
+        self._band_flux = BandFlux(sr, cfg.win, cfg.fps) if pll else None
         self._onset_hold = int(np.ceil(self._onset.get_delay() / hop)) + 1
         self._beat_hold = int(round(cfg.beat_hold_s * cfg.fps))
         self._since_sound = 1 << 30                  # frames since the last non-silent one
@@ -394,6 +417,8 @@ class MusicFrontend:
             bpm = fold_bpm(bpm, self.cfg.beat_bpm_min)
             period = 60.0 * self.fps / bpm if bpm > 0 else 0.0
             beat, phase = self._grid.update(self._power_flux(spec.norm), beat, period)
+        elif self._pll is not None:
+            beat, phase, bpm = self._pll_beat(spec.norm, bpm)
         beat = beat and sounding
         self._have_beat |= beat
         b_sin, b_cos = self._beat_phase(phase) if sounding else (0.0, 0.0)
@@ -404,6 +429,15 @@ class MusicFrontend:
                         conf if np.isfinite(conf) else 0.0)
         row[self._c_tg] = self._tempogram(strength)
         self.frames += 1
+
+    def _pll_beat(self, mag: np.ndarray, tracker_bpm: float) -> tuple[bool, float, float]:
+        """The phase-locked loop's (beat, phase, bpm) for this frame; aubio's tempo,
+        folded into one octave from beat_bpm_min, is its period reference."""
+        lo = self.cfg.beat_bpm_min
+        bpm = fold_bpm(tracker_bpm, lo, 2.0 * lo)
+        period = 60.0 * self.fps / bpm if bpm > 0 else 0.0
+        beat, phase = self._pll.update(self._band_flux(mag), period)
+        return beat, phase, 60.0 * self.fps / self._pll.period if self._pll.locked else 0.0
 
     def _new_event(self, obj, attr: str) -> bool:
         """Whether aubio's last onset/beat time moved (its return value is the
