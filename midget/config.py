@@ -44,6 +44,7 @@ class FeatureConfig:
     beat_phase_window: int = 8       # beats scored when fitting the beat grid's phase (0: aubio's grid)
     beat_phase_margin: float = 1.5   # score ratio that moves the beat grid to another phase
     beat_bpm_min: float = 80.0       # slower tracker tempi are doubled (half-tempo locks)
+    beat_tracker: str = "grid"       # beat flags: "grid" (aubio's period, fitted phase) or "pll" (phase-locked loop)
 
     @property
     def fps(self) -> float:
@@ -113,9 +114,28 @@ class TrainConfig:
     val_every: int = 500
     ckpt_every: int = 1000
     seed: int = 0
+    single_step: bool = False  # stage 2: loss on each window's last code only (ablation "Single Generated")
 
     def __post_init__(self):
         object.__setattr__(self, "betas", tuple(self.betas))
+
+
+@dataclass(frozen=True)
+class AblationConfig:
+    """The model-structure switches of the paper's ablations (Table 2); all True is MIDGET.
+
+    The training-only ablations live where their setting already is: "w/o L_BA" is
+    `TrainConfig.beat_align_weight = 0`, "Single Generated" is `TrainConfig.single_step`,
+    and the music lookahead is `GPTConfig.lookahead_codes`. docs/ablations.md defines
+    each variant; a config saved without this field loads with every switch on.
+    """
+    vqvae: bool = True          # False: the GPT regresses continuous pose chunks (w/o VQ-VAE)
+    two_codebooks: bool = True  # False: one whole-body VQ-VAE and code stream (w/o upper/lower)
+    extractor: bool = True      # False: a chunk's feature frames stacked, not learned (w/o Extractor)
+
+    def __post_init__(self):
+        if not self.vqvae and not self.two_codebooks:
+            raise MidgetError("ablation: two_codebooks=False needs the VQ-VAE (vqvae=False has no codebook)")
 
 
 @dataclass(frozen=True)
@@ -128,6 +148,7 @@ class ModelConfig:
     gpt: GPTConfig = field(default_factory=GPTConfig)
     vqvae_train: TrainConfig = field(default_factory=lambda: TrainConfig(lr=3e-5))
     gpt_train: TrainConfig = field(default_factory=TrainConfig)
+    ablation: AblationConfig = field(default_factory=AblationConfig)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -156,7 +177,8 @@ def load_config(cls, saved: dict, where: str = "config"):
         raise MidgetError(f"{where}: {exc}") from None
 
 
-_CONFIG_TYPES = {c.__name__: c for c in (FeatureConfig, VQVAEConfig, MusicConfig, GPTConfig, TrainConfig)}
+_CONFIG_TYPES = {c.__name__: c for c in (FeatureConfig, VQVAEConfig, MusicConfig, GPTConfig, TrainConfig,
+                                           AblationConfig)}
 
 
 def gpt_window(context: int) -> int:

@@ -91,3 +91,15 @@ def test_code_noise_replaces_the_given_fraction_of_history_codes():
     assert noisy.min() >= 0 and noisy.max() < 256
     changed = (noisy != codes).float().mean().item()
     assert changed == pytest.approx(0.3 * (1 - 1 / 256), abs=0.005)
+
+
+def test_feature_cache_key_ignores_fields_at_their_old_default():
+    import dataclasses
+    import hashlib
+    import json
+
+    from midget.config import FeatureConfig
+    cfg = FeatureConfig()
+    old = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "beat_tracker"}
+    assert paired.config_key(cfg) == hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()[:12]
+    assert paired.config_key(FeatureConfig(beat_tracker="pll")) != paired.config_key(cfg)

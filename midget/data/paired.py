@@ -32,8 +32,15 @@ from midget.metrics.beats import beat_frames_from_flags, load_beats_json
 BEAT_TARGET_SIGMA = 2.0  # frames
 
 
+# Fields added to FeatureConfig after caches were first written, with the value that
+# reproduces the features from before they existed: left out of the key at that value,
+# so existing caches stay valid.
+_KEY_DEFAULTS = {"beat_tracker": "grid"}
+
+
 def config_key(cfg: FeatureConfig) -> str:
-    return hashlib.sha256(json.dumps(cfg.__dict__, sort_keys=True).encode()).hexdigest()[:12]
+    fields = {k: v for k, v in cfg.__dict__.items() if _KEY_DEFAULTS.get(k, object()) != v}
+    return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:12]
 
 
 def music_features(wav: Path, cfg: FeatureConfig, cache_dir: Path) -> np.ndarray:

@@ -16,6 +16,11 @@ audio plays. Step 0 has no previous codes: it takes a seed pair (the paper seeds
 real code pair) or the learned START token (index n_codes of each embedding table).
 `teacher_forcing` builds these inputs and targets from chunk-aligned music and codes.
 
+One code stream. With `n_codes_down = 0` (the ablation "w/o upper/lower": one whole-body
+codebook) a step has two tokens [m_t | u_t], u being the whole-body code; there is no lower
+embedding or head, the lower codes are None everywhere, and all that follows holds with
+S = 2 tokens a step instead of 3.
+
 Mask. The sequence is interleaved [m_0 u_0 l_0 m_1 u_1 l_1 ...]; a token at step t sees
 every token of the three streams at steps t - W < s <= t (W = `context`), itself and its
 own step's other two tokens included: the paper's cross-conditional causal attention, so
@@ -79,10 +84,11 @@ def rope(x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
 
 @dataclass
 class KVCache:
-    """Ring buffers of the last W steps (3W tokens) for every layer; see the module docstring."""
-    k: list[torch.Tensor]     # per layer (B, H, 3W, hd): keys before rotation
-    kr: list[torch.Tensor]    # per layer (B, H, 3W, hd): rotate_half of those keys
-    v: list[torch.Tensor]     # per layer (B, H, 3W, hd)
+    """Ring buffers of the last W steps (S W tokens, S = 3 a step or 2 with one code stream) for
+    every layer; see the module docstring."""
+    k: list[torch.Tensor]     # per layer (B, H, SW, hd): keys before rotation
+    kr: list[torch.Tensor]    # per layer (B, H, SW, hd): rotate_half of those keys
+    v: list[torch.Tensor]     # per layer (B, H, SW, hd)
     n: int = 0                # steps appended so far
 
     @property
@@ -115,16 +121,17 @@ class Attention(nn.Module):
         return self._merge(F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=drop))
 
     def step(self, x, cache: KVCache, layer: int, slot: int, ph, mask):
-        """x (B, 3, C): the new step's tokens; ph = (cos_q, sin_q, cos_k, sin_k) of this step."""
-        q, k, v = self._split(x)                                      # (B, H, 3, hd)
-        sl = slice(3 * slot, 3 * slot + 3)
+        """x (B, S, C): the new step's S tokens; ph = (cos_q, sin_q, cos_k, sin_k) of this step."""
+        q, k, v = self._split(x)                                      # (B, H, S, hd)
+        S = x.shape[1]
+        sl = slice(S * slot, S * slot + S)
         cache.k[layer][:, :, sl] = k
         cache.kr[layer][:, :, sl] = rotate_half(k)
         cache.v[layer][:, :, sl] = v
         cos_q, sin_q, cos_k, sin_k = ph
-        keys = torch.addcmul(cache.k[layer] * cos_k, cache.kr[layer], sin_k)  # (B, H, 3W, hd)
+        keys = torch.addcmul(cache.k[layer] * cos_k, cache.kr[layer], sin_k)  # (B, H, SW, hd)
         y = F.scaled_dot_product_attention(rope(q, cos_q, sin_q), keys, cache.v[layer],
-                                           attn_mask=mask)            # (B, H, 3, hd)
+                                           attn_mask=mask)            # (B, H, S, hd)
         return self._merge(y)
 
 
@@ -158,27 +165,31 @@ class CrossCondGPT(nn.Module):
         C, W = cfg.n_embd, cfg.context
         self.head_dim = C // cfg.n_head
         self.start_up, self.start_down = cfg.n_codes_up, cfg.n_codes_down  # START token ids
+        self.two_streams = cfg.n_codes_down > 0
+        S = self.tokens_per_step = 3 if self.two_streams else 2      # [music | upper | lower]
         self.music_proj = nn.Linear(cfg.music_dim, C)
         self.tok_up = nn.Embedding(cfg.n_codes_up + 1, C)
-        self.tok_down = nn.Embedding(cfg.n_codes_down + 1, C)
+        if self.two_streams:
+            self.tok_down = nn.Embedding(cfg.n_codes_down + 1, C)
         self.drop = nn.Dropout(cfg.dropout)
         # "base" then "head" blocks, as in Bailando's CrossCondGPT2; they run in sequence.
         self.base = nn.ModuleList(Block(cfg) for _ in range(cfg.n_layer_base))
         self.head = nn.ModuleList(Block(cfg) for _ in range(cfg.n_layer_head))
         self.ln_f = nn.LayerNorm(C)
         self.head_up = nn.Linear(C, cfg.n_codes_up, bias=False)
-        self.head_down = nn.Linear(C, cfg.n_codes_down, bias=False)
+        if self.two_streams:
+            self.head_down = nn.Linear(C, cfg.n_codes_down, bias=False)
         self._init_weights()
         # Per ring slot s (the slot of the newest step), the phase of every cached token:
         # slot k holds the step of age (s - k) mod W, at position W-1-age.
         slots = torch.arange(W)
         age = (slots[:, None] - slots[None, :]) % W                    # (W slots, W cached)
         cos, sin = rope_tables(torch.arange(W), self.head_dim, cfg.rope_base)  # (W, hd)
-        pos = (W - 1 - age).repeat_interleave(3, dim=1)                # (W, 3W)
-        self.register_buffer("ring_cos", cos[pos], persistent=False)   # (W, 3W, hd)
+        pos = (W - 1 - age).repeat_interleave(S, dim=1)                # (W, SW)
+        self.register_buffer("ring_cos", cos[pos], persistent=False)   # (W, SW, hd)
         self.register_buffer("ring_sin", sin[pos], persistent=False)
-        self.register_buffer("new_cos", cos[W - 1].expand(3, -1).clone(), persistent=False)
-        self.register_buffer("new_sin", sin[W - 1].expand(3, -1).clone(), persistent=False)
+        self.register_buffer("new_cos", cos[W - 1].expand(S, -1).clone(), persistent=False)
+        self.register_buffer("new_sin", sin[W - 1].expand(S, -1).clone(), persistent=False)
 
     def _init_weights(self) -> None:
         n_layer = self.cfg.n_layer_base + self.cfg.n_layer_head
@@ -200,57 +211,69 @@ class CrossCondGPT(nn.Module):
 
     # --- training ---------------------------------------------------------------------
 
-    def teacher_forcing(self, music: torch.Tensor, up: torch.Tensor, down: torch.Tensor,
+    def teacher_forcing(self, music: torch.Tensor, up: torch.Tensor, down: torch.Tensor | None,
                         start: bool = False):
         """Inputs and targets for chunks 1..N-1 of chunk-aligned music (B, N, M) and codes (B, N).
 
         Target chunk j takes music of chunk j - 1 + lookahead and the codes of chunk j - 1.
-        Returns (music_in (B, N-1, M), up_in, down_in, up_target, down_target), each (B, N-1).
+        Returns (music_in (B, N-1, M), up_in, down_in, up_target, down_target), each (B, N-1)
+        (the lower ones None with one code stream).
         `start=True` replaces step 0's previous codes with START, teaching the model to
         begin without a seed.
         """
         N, la = up.shape[1], self.lookahead
         music_in = music[:, la:N - 1 + la]                             # (B, N-1, M)
-        up_in, down_in = up[:, :-1].clone(), down[:, :-1].clone()      # (B, N-1)
+        up_in = up[:, :-1].clone()                                     # (B, N-1)
+        down_in = None if down is None else down[:, :-1].clone()
         if start:
-            up_in[:, 0], down_in[:, 0] = self.start_up, self.start_down
-        return music_in, up_in, down_in, up[:, 1:], down[:, 1:]
+            up_in[:, 0] = self.start_up
+            if down_in is not None:
+                down_in[:, 0] = self.start_down
+        return music_in, up_in, down_in, up[:, 1:], (None if down is None else down[:, 1:])
 
     def _embed(self, music, up, down) -> torch.Tensor:
-        tokens = torch.stack([self.music_proj(music), self.tok_up(up), self.tok_down(down)],
-                             dim=2)                                    # (B, T, 3, C)
-        return tokens.flatten(1, 2)                                    # (B, 3T, C)
+        streams = [self.music_proj(music), self.tok_up(up)]
+        if self.two_streams:
+            streams.append(self.tok_down(down))
+        tokens = torch.stack(streams, dim=2)                           # (B, T, S, C)
+        return tokens.flatten(1, 2)                                    # (B, S T, C)
 
     def _logits(self, h: torch.Tensor):
-        """h (B, T, 3, C) -> logits at the upper and lower tokens."""
-        h = self.ln_f(h[:, :, 1:])                                     # (B, T, 2, C)
-        return self.head_up(h[:, :, 0]), self.head_down(h[:, :, 1])    # (B, T, K)
+        """h (B, T, S, C) -> logits at the upper and lower tokens (lower: None with one stream)."""
+        h = self.ln_f(h[:, :, 1:])                                     # (B, T, S-1, C)
+        down = self.head_down(h[:, :, 1]) if self.two_streams else None
+        return self.head_up(h[:, :, 0]), down                          # (B, T, K)
 
-    def forward(self, music: torch.Tensor, up: torch.Tensor, down: torch.Tensor):
+    def forward(self, music: torch.Tensor, up: torch.Tensor, down: torch.Tensor | None):
         """Teacher-forced logits. music (B, T, M): step t's music token; up, down (B, T): the
         codes of the previous step (START allowed). Returns (B, T, K_up), (B, T, K_down) for
         the codes of step t. T may exceed `context`: the banded mask keeps every window W.
         """
         self._check_inputs(music, up, down)
         B, T, _ = music.shape
-        x = self.drop(self._embed(music, up, down))                    # (B, 3T, C)
-        step = torch.arange(3 * T, device=x.device) // 3               # (3T,) code step of each token
+        S = self.tokens_per_step
+        x = self.drop(self._embed(music, up, down))                    # (B, S T, C)
+        step = torch.arange(S * T, device=x.device) // S               # (S T,) code step of each token
         # token i sees token j iff step(j) <= step(i) and step(i) - step(j) < W (all three streams)
         mask = (step[None, :] <= step[:, None]) & (step[:, None] - step[None, :] < self.cfg.context)
         cos, sin = rope_tables(torch.arange(T), self.head_dim, self.cfg.rope_base)
-        cos, sin = (t.to(x).repeat_interleave(3, dim=0) for t in (cos, sin))  # (3T, hd)
+        cos, sin = (t.to(x).repeat_interleave(S, dim=0) for t in (cos, sin))  # (S T, hd)
         for block in self.blocks:
             x = block(x, cos, sin, mask)
-        return self._logits(x.view(B, T, 3, -1))
+        return self._logits(x.view(B, T, S, -1))
 
     def _check_inputs(self, music, up, down) -> None:
         if music.ndim != 3 or music.shape[2] != self.cfg.music_dim:
             raise MidgetError(f"gpt input: music must be (batch, steps, {self.cfg.music_dim}), "
                               f"got {tuple(music.shape)}")
-        if up.shape != music.shape[:2] or down.shape != music.shape[:2]:
-            raise MidgetError(f"gpt input: codes {tuple(up.shape)}/{tuple(down.shape)} do not "
-                              f"match music steps {tuple(music.shape[:2])}")
-        for name, codes, k in (("upper", up, self.start_up), ("lower", down, self.start_down)):
+        if (down is not None) != self.two_streams:
+            raise MidgetError("gpt input: lower-body codes are needed by a two-stream GPT and refused "
+                              "by a one-stream (whole-body) one")
+        if up.shape != music.shape[:2] or (down is not None and down.shape != music.shape[:2]):
+            shapes = f"{tuple(up.shape)}/{None if down is None else tuple(down.shape)}"
+            raise MidgetError(f"gpt input: codes {shapes} do not match music steps {tuple(music.shape[:2])}")
+        streams = [("upper", up, self.start_up)] + ([("lower", down, self.start_down)] if self.two_streams else [])
+        for name, codes, k in streams:
             if codes.numel() and (int(codes.min()) < 0 or int(codes.max()) > k):
                 raise MidgetError(f"gpt input: {name} codes must lie in 0..{k} ({k} = START)")
 
@@ -260,26 +283,28 @@ class CrossCondGPT(nn.Module):
     def init_cache(self, batch: int) -> KVCache:
         """An empty cache for `batch` sessions; its buffers never grow."""
         p = self.ln_f.weight
-        shape = (batch, self.cfg.n_head, 3 * self.cfg.context, self.head_dim)
+        shape = (batch, self.cfg.n_head, self.tokens_per_step * self.cfg.context, self.head_dim)
         new = lambda: [p.new_zeros(shape) for _ in self.blocks]         # noqa: E731
         return KVCache(k=new(), kr=new(), v=new())
 
     @torch.inference_mode()
     def step(self, cache: KVCache, music_t: torch.Tensor, up_prev: torch.Tensor,
-             down_prev: torch.Tensor):
+             down_prev: torch.Tensor | None):
         """Append one step (music_t (B, M), up_prev, down_prev (B,)) and return the logits
-        (B, K_up), (B, K_down) of its codes. Runs as in eval mode (no dropout)."""
-        W = self.cfg.context
+        (B, K_up), (B, K_down) of its codes (lower: None with one stream). Runs as in eval
+        mode (no dropout)."""
+        W, S = self.cfg.context, self.tokens_per_step
         slot = cache.n % W
-        x = self._embed(music_t[:, None], up_prev[:, None], down_prev[:, None])  # (B, 3, C)
+        x = self._embed(music_t[:, None], up_prev[:, None],
+                        None if down_prev is None else down_prev[:, None])  # (B, S, C)
         ph = (self.new_cos, self.new_sin, self.ring_cos[slot], self.ring_sin[slot])
         # Before the ring is full only slots 0..slot hold steps (the ring fills in order).
-        mask = None if cache.n >= W - 1 else (torch.arange(3 * W, device=x.device) // 3 <= slot)[None]
+        mask = None if cache.n >= W - 1 else (torch.arange(S * W, device=x.device) // S <= slot)[None]
         for i, block in enumerate(self.blocks):
             x = block.step(x, cache, i, slot, ph, mask)
         cache.n += 1
-        logits_up, logits_down = self._logits(x.view(x.shape[0], 1, 3, -1))
-        return logits_up[:, 0], logits_down[:, 0]
+        logits_up, logits_down = self._logits(x.view(x.shape[0], 1, S, -1))
+        return logits_up[:, 0], (None if logits_down is None else logits_down[:, 0])
 
 
 def _check_config(cfg: GPTConfig) -> None:

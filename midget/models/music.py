@@ -21,6 +21,9 @@ would have supplied (zeros at the start, exactly like the offline padding), and
 `step(state, feats8)` runs the same convolutions over [held inputs | 8 new frames]. The
 offline `forward` is the same computation over the whole sequence, so stepping chunk by
 chunk gives the offline output (to float rounding of differently sized convolutions).
+
+`MusicStack` is the ablation without the extractor ("w/o Extractor" in the paper's Table 2):
+the chunk's frames stacked, Bailando's way to bring the features to the code rate.
 """
 
 from __future__ import annotations
@@ -158,3 +161,44 @@ class MusicExtractor(nn.Module):
         out, new_state = self._run(feats8, state)
         state[:] = new_state
         return out[:, 0]                                       # (B, width)
+
+
+class MusicStack(nn.Module):
+    """The ablation "w/o Extractor": no learned downsampling. The 8 feature frames of a chunk
+    are laid side by side as one vector, as Bailando turns its 60 fps music features into
+    code-rate tokens (``view(b, t // 8, 8 * c)``); the GPT's linear music projection is then
+    the only learned map from music to its tokens.
+
+    Same interface as `MusicExtractor`: frames (B, T, in_dim) -> tokens (B, T/8, 8 * in_dim).
+    A token depends on its own chunk only, so it is causal, and streaming holds no state.
+    """
+
+    def __init__(self, cfg: MusicConfig):
+        super().__init__()
+        if cfg.in_dim <= 0:
+            raise MidgetError("music config: in_dim must be the frontend feature dimension "
+                              f"(got {cfg.in_dim})")
+        self.cfg = cfg
+
+    @property
+    def out_dim(self) -> int:
+        return CODE_FRAMES * self.cfg.in_dim
+
+    def forward(self, feats: torch.Tensor) -> torch.Tensor:
+        """feats (B, T, in_dim), T a multiple of 8 -> (B, T/8, 8 * in_dim)."""
+        if feats.ndim != 3 or feats.shape[2] != self.cfg.in_dim or feats.shape[1] % CODE_FRAMES:
+            raise MidgetError(f"music features: expected (batch, frames, {self.cfg.in_dim}) with "
+                              f"frames a multiple of {CODE_FRAMES}, got {tuple(feats.shape)}")
+        b, t, d = feats.shape
+        return feats.reshape(b, t // CODE_FRAMES, CODE_FRAMES * d)           # (B, T/8, 8 D)
+
+    def init_state(self, batch: int, device=None, dtype=torch.float32) -> list:
+        """Nothing to hold: a token sees only its own chunk."""
+        return []
+
+    def step(self, state: list, feats8: torch.Tensor) -> torch.Tensor:
+        """One chunk: feats8 (B, 8, in_dim) -> (B, 8 * in_dim)."""
+        if feats8.ndim != 3 or feats8.shape[1:] != (CODE_FRAMES, self.cfg.in_dim):
+            raise MidgetError(f"music features: a step takes ({CODE_FRAMES}, {self.cfg.in_dim}) "
+                              f"frames, got {tuple(feats8.shape)}")
+        return feats8.reshape(feats8.shape[0], -1)                           # (B, 8 D)

@@ -32,6 +32,11 @@ The model (`MotionVQVAE`, attributes ``up``, ``down``, and the normalisation buf
 - streaming: ``state = vq.decoder_state(batch)``, then
   ``frames, state = vq.decode_step(state, code_up (B,), code_down (B,))`` gives the 8
   new frames as joints (B, 8, 24, 3), equal to the full causal decode.
+
+Whole-body mode (``two_codebooks=False``, the ablation "w/o upper/lower"): one
+`HalfVQVAE` named ``body`` over all 72 values and one codebook; every method keeps
+its signature, the single code stream travels as ``codes_up`` and ``codes_down`` is
+None (``halves`` lists the streams in order).
 """
 
 from __future__ import annotations
@@ -178,7 +183,8 @@ class HalfVQVAE(nn.Module):
 
 @dataclass
 class DecoderState:
-    """Streaming decoder state: per-layer input history of both halves, world root x/z."""
+    """Streaming decoder state: per-layer input history of both halves (with one codebook
+    `up` holds the whole body's), world root x/z."""
     up: StreamCache = field(default_factory=dict)
     down: StreamCache = field(default_factory=dict)
     root_xz: torch.Tensor | None = None  # (B, 2) float64, the root before the next frame
@@ -189,14 +195,14 @@ class DecoderState:
 class VQOutput:
     recon: torch.Tensor        # (B, T, 72) normalised features
     codes_up: torch.Tensor     # (B, T/8)
-    codes_down: torch.Tensor   # (B, T/8)
+    codes_down: torch.Tensor | None  # (B, T/8); None with one codebook
     commit: torch.Tensor       # () commitment loss, both halves
 
 
 # ----------------------------------------------------------------------------- the model
 
 class MotionVQVAE(nn.Module):
-    def __init__(self, cfg: VQVAEConfig):
+    def __init__(self, cfg: VQVAEConfig, two_codebooks: bool = True):
         super().__init__()
         if 2 ** cfg.stages != CODE_FRAMES:
             raise MidgetError(f"vqvae.stages: {cfg.stages} stride-2 stages give {2 ** cfg.stages} "
@@ -206,10 +212,23 @@ class MotionVQVAE(nn.Module):
         if cfg.codebook_init not in ("kmeans++", "random"):
             raise MidgetError(f"vqvae.codebook_init: expected 'kmeans++' or 'random', got {cfg.codebook_init!r}")
         self.cfg = cfg
-        self.up = HalfVQVAE(W.UP_DIM, cfg)
-        self.down = HalfVQVAE(W.DOWN_DIM, cfg)
+        self.two_codebooks = two_codebooks
+        if two_codebooks:
+            self.up = HalfVQVAE(W.UP_DIM, cfg)
+            self.down = HalfVQVAE(W.DOWN_DIM, cfg)
+        else:
+            self.body = HalfVQVAE(W.FEAT_DIM, cfg)
         self.register_buffer("feat_mean", torch.zeros(W.FEAT_DIM))
         self.register_buffer("feat_std", torch.ones(W.FEAT_DIM))
+
+    @property
+    def halves(self) -> list[HalfVQVAE]:
+        """The code streams in order: [upper, lower], or [whole body] with one codebook."""
+        return [self.up, self.down] if self.two_codebooks else [self.body]
+
+    def _parts(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """Features (..., 72) -> each stream's slice: (..., 45), (..., 27); or x itself."""
+        return [x[..., :W.UP_DIM], x[..., W.UP_DIM:]] if self.two_codebooks else [x]
 
     # -- normalisation
 
@@ -225,6 +244,9 @@ class MotionVQVAE(nn.Module):
 
     def forward(self, x: torch.Tensor) -> VQOutput:
         self._check_length(x.shape[1])
+        if not self.two_codebooks:
+            rec, idx, commit = self.body(x)
+            return VQOutput(rec, idx, None, commit)
         rec_up, idx_up, commit_up = self.up(x[..., :W.UP_DIM])
         rec_down, idx_down, commit_down = self.down(x[..., W.UP_DIM:])
         return VQOutput(torch.cat([rec_up, rec_down], -1), idx_up, idx_down, commit_up + commit_down)
@@ -243,27 +265,27 @@ class MotionVQVAE(nn.Module):
             raise MidgetError(f"motion of {t} frames: the VQ-VAE needs a multiple of {CODE_FRAMES}")
 
     @torch.no_grad()
-    def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Normalised features (B, T, 72) -> codes (B, T/8) for each half."""
+    def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Normalised features (B, T, 72) -> codes (B, T/8) for each half (lower: None with one codebook)."""
         self._check_length(x.shape[1])
         codes = []
-        for half, part in ((self.up, x[..., :W.UP_DIM]), (self.down, x[..., W.UP_DIM:])):
+        for half, part in zip(self.halves, self._parts(x)):
             e = half.encode_continuous(part).float()  # (B, T/8, D)
             codes.append(half.quantizer.nearest(e.flatten(0, 1)).view(e.shape[:2]))
-        return codes[0], codes[1]
+        return codes[0], (codes[1] if self.two_codebooks else None)
 
-    def decode(self, codes_up: torch.Tensor, codes_down: torch.Tensor) -> torch.Tensor:
+    def decode(self, codes_up: torch.Tensor, codes_down: torch.Tensor | None) -> torch.Tensor:
         """Codes (B, T') each -> normalised features (B, 8 T', 72)."""
-        up = self.up.decode_codes(self.up.quantizer.lookup(codes_up))
-        down = self.down.decode_codes(self.down.quantizer.lookup(codes_down))
-        return torch.cat([up, down], -1)
+        parts = [half.decode_codes(half.quantizer.lookup(c))  # (B, 8 T', 45 | 27 | 72)
+                 for half, c in zip(self.halves, (codes_up, codes_down))]
+        return torch.cat(parts, -1)
 
-    def decode_soft(self, probs_up: torch.Tensor, probs_down: torch.Tensor) -> torch.Tensor:
+    def decode_soft(self, probs_up: torch.Tensor, probs_down: torch.Tensor | None) -> torch.Tensor:
         """Code probabilities (B, T', K) each -> normalised features (B, 8 T', 72), the
         forward value of the top-1 codes with gradients flowing into the probabilities."""
-        up = self.up.decode_codes(self.up.quantizer.soft_lookup(probs_up))
-        down = self.down.decode_codes(self.down.quantizer.soft_lookup(probs_down))
-        return torch.cat([up, down], -1)
+        parts = [half.decode_codes(half.quantizer.soft_lookup(p))
+                 for half, p in zip(self.halves, (probs_up, probs_down))]
+        return torch.cat(parts, -1)
 
     # -- joints
 
@@ -281,10 +303,12 @@ class MotionVQVAE(nn.Module):
         single = joints.dim() == 3
         j = joints[None] if single else joints
         up, down = self.encode(self.joints_to_features(j))
-        return (up[0], down[0]) if single else (up, down)
+        if single:
+            return up[0], (None if down is None else down[0])
+        return up, down
 
     @torch.no_grad()
-    def decode_joints(self, codes_up: torch.Tensor, codes_down: torch.Tensor,
+    def decode_joints(self, codes_up: torch.Tensor, codes_down: torch.Tensor | None,
                       origin_xz: torch.Tensor | None = None) -> torch.Tensor:
         """Codes (B, T') -> joints (B, 8 T', 24, 3) with the root integrated from origin_xz (B, 2)."""
         return self.features_to_joints(self.decode(codes_up, codes_down), origin_xz)
@@ -301,11 +325,11 @@ class MotionVQVAE(nn.Module):
 
     @torch.no_grad()
     def decode_step(self, state: DecoderState, code_up: torch.Tensor,
-                    code_down: torch.Tensor) -> tuple[torch.Tensor, DecoderState]:
+                    code_down: torch.Tensor | None) -> tuple[torch.Tensor, DecoderState]:
         """One code pair (B,) each -> the 8 frames it finalises, joints (B, 8, 24, 3) metres."""
-        up = self.up.decode_codes(self.up.quantizer.lookup(code_up[:, None]), state.up)  # (B, 8, 45)
-        down = self.down.decode_codes(self.down.quantizer.lookup(code_down[:, None]), state.down)  # (B, 8, 27)
-        x = torch.cat([up, down], -1)  # (B, 8, 72)
+        parts = [half.decode_codes(half.quantizer.lookup(c[:, None]), cache)  # (B, 8, 45 | 27 | 72)
+                 for half, c, cache in zip(self.halves, (code_up, code_down), (state.up, state.down))]
+        x = torch.cat(parts, -1)  # (B, 8, 72)
         joints = self.features_to_joints(x, state.root_xz)  # (B, 8, 24, 3)
         vel_xz = W.features_to_raw(self.normalisation.invert(x.float()))[:, :, 0, [0, 2]]  # (B, 8, 2)
         state.root_xz = state.root_xz + vel_xz.double().sum(1)

@@ -11,6 +11,12 @@ Per batch of paired windows (motion, music features, music-beat target):
   beats. Its gradient reaches the GPT and the extractor; the VQ-VAE has no gradient
   and never changes.
 
+Ablations (docs/ablations.md) change these pieces: one whole-body code stream (no lower
+CE term); stacked music frames instead of the extractor; `single_step`, where only each
+window's last code is a target and the beat-align loss sees the real chunks before it;
+and, without a VQ-VAE (`vqvae_run=None`), the GPT regresses pose chunks, trained with the
+reconstruction loss and the beat-align loss on its predicted joints.
+
 A run directory holds metrics.jsonl, checkpoints/ (extractor + GPT + feature
 statistics; resumable) and, when training ends, ``bundle/``: the complete model
 (`midget.bundle`), which `load_bundle(RUN_DIR/bundle)` and the CLI's --bundle take.
@@ -41,13 +47,12 @@ from torch.nn.parallel import DistributedDataParallel
 
 from midget import losses
 from midget.audio.features import feature_dim
-from midget.bundle import Bundle, save_bundle
-from midget.config import CODE_FRAMES, ModelConfig, TrainConfig
+from midget.bundle import Bundle, build_gpt, build_music, save_bundle
+from midget.config import CODE_FRAMES, AblationConfig, ModelConfig, TrainConfig
 from midget.data import paired as P
 from midget.data import windows as W
 from midget.errors import MidgetError
-from midget.models.gpt import CrossCondGPT
-from midget.models.music import MusicExtractor
+from midget.models.pose_regressor import ChunkPoses
 from midget.train import loop as L
 from midget.train.vqvae import load_vqvae
 
@@ -60,19 +65,21 @@ class MusicToDance(nn.Module):
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()
-        self.music = MusicExtractor(cfg.music)
-        self.gpt = CrossCondGPT(cfg.gpt)
+        self.music = build_music(cfg)
+        self.gpt = build_gpt(cfg)
         d = cfg.music.in_dim
         self.register_buffer("feat_mean", torch.zeros(d))
         self.register_buffer("feat_std", torch.ones(d))
 
-    def forward(self, feats: torch.Tensor, up: torch.Tensor, down: torch.Tensor, code_noise: float = 0.0):
-        """feats (B, W, D) raw frontend features, codes (B, N) -> logits for chunks 1..N-1."""
+    def forward(self, feats: torch.Tensor, up: torch.Tensor, down: torch.Tensor | None, code_noise: float = 0.0):
+        """feats (B, W, D) raw frontend features, codes (B, N) -> logits for chunks 1..N-1
+        (without a VQ-VAE: pose chunks (B, N, 360 | 216) -> predicted chunks)."""
         tokens = self.music((feats - self.feat_mean) / self.feat_std)              # (B, N, M)
         music_in, up_in, down_in, up_t, down_t = self.gpt.teacher_forcing(tokens, up, down)
         if code_noise > 0:  # corrupted history: the beat has to come from the music
             up_in = corrupt(up_in, code_noise, self.gpt.cfg.n_codes_up)
-            down_in = corrupt(down_in, code_noise, self.gpt.cfg.n_codes_down)
+            if down_in is not None:
+                down_in = corrupt(down_in, code_noise, self.gpt.cfg.n_codes_down)
         logits_up, logits_down = self.gpt(music_in, up_in, down_in)                # (B, N-1, K)
         return logits_up, logits_down, up_t, down_t
 
@@ -89,7 +96,7 @@ class Run:
     train_cfg: TrainConfig
     rt: L.Runtime
     out: Path
-    vqvae: nn.Module
+    vqvae: nn.Module                 # the frozen VQ-VAE, or ChunkPoses without one
     model: MusicToDance
     step_model: nn.Module
     optimizer: torch.optim.Optimizer
@@ -104,33 +111,65 @@ class Run:
 # ----------------------------------------------------------------------------- build
 
 def stage2_config(vq_cfg: ModelConfig, preset_cfg: ModelConfig, lookahead: int) -> ModelConfig:
-    """The preset's extractor/GPT sized to the stage-1 VQ-VAE and the frontend."""
+    """The preset's extractor/GPT sized to the stage-1 VQ-VAE, the frontend and the
+    ablation switches of `vq_cfg` (one code stream: n_codes_down = 0; stacked music
+    frames: music_dim = 8 x the feature dimension)."""
+    ab = vq_cfg.ablation
     music = dataclasses.replace(preset_cfg.music, in_dim=feature_dim(vq_cfg.features))
     gpt = dataclasses.replace(preset_cfg.gpt, n_codes_up=vq_cfg.vqvae.n_codes,
-                              n_codes_down=vq_cfg.vqvae.n_codes, music_dim=music.width,
+                              n_codes_down=vq_cfg.vqvae.n_codes if ab.two_codebooks else 0,
+                              music_dim=music.width if ab.extractor else CODE_FRAMES * music.in_dim,
                               lookahead_codes=lookahead)
     return dataclasses.replace(vq_cfg, music=music, gpt=gpt, gpt_train=preset_cfg.gpt_train)
+
+
+def stage1(vqvae_run, ablation: AblationConfig | None, preset_name: str | None,
+           device: torch.device) -> tuple[nn.Module | None, ModelConfig]:
+    """The frozen stage-1 model and its config with the run's ablation switches.
+
+    Without a VQ-VAE (``ablation.vqvae`` False) there is no stage-1 run: the config is the
+    named preset's and the model (ChunkPoses) is made once the training data are loaded.
+    The VQ-VAE switches of `ablation` must match the ones stage 1 was trained with.
+    """
+    from midget.config import preset
+
+    if ablation is not None and not ablation.vqvae:
+        if vqvae_run is not None or preset_name is None:
+            raise MidgetError("ablation vqvae=False: stage 2 takes no VQ-VAE run, and needs a preset name")
+        return None, dataclasses.replace(preset(preset_name), ablation=ablation)
+    if vqvae_run is None:
+        raise MidgetError("stage 2 needs a finished VQ-VAE run (--vqvae RUN_DIR)")
+    vqvae = load_vqvae(vqvae_run, device)
+    vq_cfg = ModelConfig.from_dict(json.loads((Path(vqvae_run) / "vqvae.json").read_text()))
+    if ablation is not None:
+        if ablation.two_codebooks != vq_cfg.ablation.two_codebooks:
+            raise MidgetError(f"{Path(vqvae_run) / 'vqvae.json'}: trained with ablation.two_codebooks="
+                              f"{vq_cfg.ablation.two_codebooks}, this run asks for {ablation.two_codebooks}")
+        vq_cfg = dataclasses.replace(vq_cfg, ablation=ablation)
+    return vqvae, vq_cfg
 
 
 def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = None,
           batch: int | None = None, device: str = "cpu", resume: bool = False, cache_dir=None,
           augment: bool = True, seed: int | None = None, beat_weight: float | None = None,
-          code_noise: float | None = None) -> Run:
+          code_noise: float | None = None, single_step: bool | None = None,
+          ablation: AblationConfig | None = None, preset_name: str | None = None) -> Run:
     from midget.config import preset
 
     rt = L.setup_runtime(device)
-    vqvae = load_vqvae(vqvae_run, rt.device)
-    vq_cfg = ModelConfig.from_dict(json.loads((Path(vqvae_run) / "vqvae.json").read_text()))
+    vqvae, vq_cfg = stage1(vqvae_run, ablation, preset_name, rt.device)
     if lookahead not in (0, 1):
         raise MidgetError(f"--lookahead must be 0 or 1, got {lookahead}")
     cfg = stage2_config(vq_cfg, preset(vq_cfg.preset), lookahead)
     tc = L.dataclass_replace(cfg.gpt_train, steps=steps, batch=batch, seed=seed,
-                             beat_align_weight=beat_weight, code_noise=code_noise)
+                             beat_align_weight=beat_weight, code_noise=code_noise, single_step=single_step)
     cfg = dataclasses.replace(cfg, gpt_train=tc)
+    if vqvae is None and tc.code_noise > 0:
+        raise MidgetError("--code-noise replaces history codes; without a VQ-VAE there are none")
     out = Path(out)
     ckpt = L.check_run_start(out, resume, tc.batch, rt)
 
-    augment = augment and stage1_augmented(vqvae_run) is not False
+    augment = augment and (vqvae_run is None or stage1_augmented(vqvae_run) is not False)
     root = L.resolve_data(data, vq_cfg.preset, cache_dir, seed=tc.seed, rt=rt)
     feat_cache = out / "features" if not _writable(root) else None
     if rt.is_main:  # analyse the music once; other ranks read the cache
@@ -138,9 +177,13 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
     rt.barrier()
     train = P.load_paired(root, "train", tc.window, tc.stride, cfg.features, feat_cache)
     val = P.load_paired(root, "val", tc.window, tc.window, cfg.features, feat_cache)
-    settings = {"data": str(root), "vqvae_run": str(Path(vqvae_run).resolve()), "augment": augment,
-                "world_size": rt.world_size}
+    settings = {"data": str(root), "vqvae_run": None if vqvae_run is None else str(Path(vqvae_run).resolve()),
+                "augment": augment, "world_size": rt.world_size}
 
+    if vqvae is None:  # no VQ-VAE: the motion statistics come from this training split
+        vqvae = ChunkPoses(cfg.vqvae)
+        vqvae.set_normalisation(train.motion.stats())
+        vqvae.to(rt.device)
     for p in vqvae.parameters():
         p.requires_grad_(False)
     torch.manual_seed(tc.seed)
@@ -188,20 +231,59 @@ def batch_loss(run: Run, raw: torch.Tensor, feats: torch.Tensor, beats: torch.Te
                model: nn.Module | None = None) -> tuple[torch.Tensor, dict]:
     """Loss of one batch (raw motion (B, W, 24, 3), feats (B, W, D), beats (B, W))."""
     vq, tc = run.vqvae, run.train_cfg
+    if isinstance(vq, ChunkPoses):
+        return regression_loss(run, raw, feats, beats, model)
     with torch.no_grad():
-        up, down = vq.encode(vq.normalisation.apply(W.raw_to_features(raw)))       # (B, N)
+        up, down = vq.encode(vq.normalisation.apply(W.raw_to_features(raw)))       # (B, N); down None: one stream
     noise = tc.code_noise if model is None else 0.0  # validation sees clean history
     logits_up, logits_down, up_t, down_t = (model or run.step_model)(feats, up, down, noise)
-    ce_up = F.cross_entropy(logits_up.flatten(0, 1).float(), up_t.flatten())
-    ce_down = F.cross_entropy(logits_down.flatten(0, 1).float(), down_t.flatten())
-    total = ce_up + ce_down
-    parts = {"ce_up": ce_up.detach(), "ce_down": ce_down.detach(),
-             "acc_up": (logits_up.argmax(-1) == up_t).float().mean(),
-             "acc_down": (logits_down.argmax(-1) == down_t).float().mean()}
+    last = slice(-1, None) if tc.single_step else slice(None)  # single_step: one target per window
+    ce_up = F.cross_entropy(logits_up[:, last].flatten(0, 1).float(), up_t[:, last].flatten())
+    total = ce_up
+    parts = {"ce_up": ce_up.detach()}
+    if down_t is not None:
+        ce_down = F.cross_entropy(logits_down[:, last].flatten(0, 1).float(), down_t[:, last].flatten())
+        total = total + ce_down
+        parts["ce_down"] = ce_down.detach()
+    parts["acc_up"] = (logits_up[:, last].argmax(-1) == up_t[:, last]).float().mean()
+    if down_t is not None:
+        parts["acc_down"] = (logits_down[:, last].argmax(-1) == down_t[:, last]).float().mean()
     if tc.beat_align_weight > 0:
-        x = vq.decode_soft(logits_up.float().softmax(-1), logits_down.float().softmax(-1))  # (B, 8(N-1), 72)
+        probs = [None if lg is None else lg.float().softmax(-1) for lg in (logits_up, logits_down)]
+        if tc.single_step:  # the real codes before the last chunk, the prediction at it
+            probs = [None if p is None else teacher_then_last(p, t) for p, t in zip(probs, (up_t, down_t))]
+        x = vq.decode_soft(*probs)                                                  # (B, 8(N-1), 72)
         joints = vq.features_to_joints(x)                                           # (B, 8(N-1), 24, 3)
         ba = losses.beat_align_loss(joints, beats[:, CODE_FRAMES:])
+        total = total + tc.beat_align_weight * ba
+        parts["beat_align"] = ba.detach()
+    return total, parts
+
+
+def teacher_then_last(probs: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """probs (B, T, K) with every step but the last replaced by the one-hot real code
+    target (B, T): what `single_step` decodes, so only the predicted chunk has a gradient."""
+    real = F.one_hot(target[:, :-1], probs.shape[-1]).to(probs)                    # (B, T-1, K)
+    return torch.cat([real, probs[:, -1:]], 1)                                      # (B, T, K)
+
+
+def regression_loss(run: Run, raw: torch.Tensor, feats: torch.Tensor, beats: torch.Tensor,
+                    model: nn.Module | None = None) -> tuple[torch.Tensor, dict]:
+    """Loss of the "w/o VQ-VAE" ablation: the predicted pose chunks against the real ones
+    (the reconstruction loss), plus the beat-align loss on the predicted joints."""
+    vq, tc = run.vqvae, run.train_cfg
+    x = vq.normalisation.apply(W.raw_to_features(raw))                              # (B, W, 72)
+    up, down = vq.encode(x)                                                         # (B, N, 360 | 216)
+    pred_up, pred_down, _, _ = (model or run.step_model)(feats, up, down)           # (B, N-1, 360 | 216)
+    pred, target = vq.decode(pred_up, pred_down), x[:, CODE_FRAMES:]                # (B, 8(N-1), 72)
+    span = slice(None)
+    if tc.single_step:  # only the last chunk is predicted; the real frames come before it
+        pred = torch.cat([target[:, :-CODE_FRAMES], pred[:, -CODE_FRAMES:]], 1)
+        span = slice(-CODE_FRAMES - 2, None)  # the chunk and the 2 frames its acceleration needs
+    total, parts = vq.loss(pred[:, span], target[:, span])
+    parts = {"rec": total.detach(), **parts}
+    if tc.beat_align_weight > 0:
+        ba = losses.beat_align_loss(vq.features_to_joints(pred), beats[:, CODE_FRAMES:])
         total = total + tc.beat_align_weight * ba
         parts["beat_align"] = ba.detach()
     return total, parts
@@ -296,8 +378,7 @@ def loop(run: Run, progress: bool = True, log_every: int = 10) -> dict:
         terms = train_step(run)
         run.step += 1
         bar.update(1)
-        bar.set_postfix(loss=f"{terms['loss']:.3f}", acc=f"{(terms['acc_up'] + terms['acc_down']) / 2:.2f}",
-                        refresh=False)
+        bar.set_postfix(**_postfix(terms), refresh=False)
         if run.step % log_every == 0 or run.step == tc.steps:
             rate = (run.step - s0) / max(time.perf_counter() - t0, 1e-9)
             logger.log(step=run.step, split="train", **terms, steps_per_s=rate)
@@ -306,8 +387,7 @@ def loop(run: Run, progress: bool = True, log_every: int = 10) -> dict:
                 last_val = validate(run)
                 logger.log(step=run.step, split="val", **last_val)
                 ba = f", BA {last_val['ba']:.3f}" if "ba" in last_val else ""
-                bar.write(f"step {run.step}: val CE {last_val['ce_up']:.3f}/{last_val['ce_down']:.3f}, "
-                          f"acc {last_val['acc_up']:.2f}/{last_val['acc_down']:.2f}{ba}")
+                bar.write(f"step {run.step}: val {summary(last_val)}{ba}")
             rt.barrier()
         if run.step % tc.ckpt_every == 0 or run.step == tc.steps:
             L.save_run(run)
@@ -315,13 +395,34 @@ def loop(run: Run, progress: bool = True, log_every: int = 10) -> dict:
     return last_val
 
 
+def summary(parts: dict) -> str:
+    """Validation in a few words: CE and accuracy per code stream, or the regression error."""
+    if "rec" in parts:
+        return f"rec {parts['rec']:.3f}"
+    ce = "/".join(f"{parts[k]:.3f}" for k in ("ce_up", "ce_down") if k in parts)
+    acc = "/".join(f"{parts[k]:.2f}" for k in ("acc_up", "acc_down") if k in parts)
+    return f"CE {ce}, acc {acc}"
+
+
+def _postfix(terms: dict) -> dict:
+    accs = [terms[k] for k in ("acc_up", "acc_down") if k in terms]
+    extra = {"acc": f"{sum(accs) / len(accs):.2f}"} if accs else {"rec": f"{terms['rec']:.3f}"}
+    return {"loss": f"{terms['loss']:.3f}", **extra}
+
+
 def train_gpt(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = None,
               batch: int | None = None, device: str = "cpu", resume: bool = False, cache_dir=None,
               augment: bool = True, seed: int | None = None, beat_weight: float | None = None,
-              code_noise: float | None = None, progress: bool = True) -> dict:
-    """Train (or resume) stage 2; returns the last validation metrics and the bundle path."""
+              code_noise: float | None = None, progress: bool = True, single_step: bool | None = None,
+              ablation: AblationConfig | None = None, preset_name: str | None = None) -> dict:
+    """Train (or resume) stage 2; returns the last validation metrics and the bundle path.
+
+    `ablation` sets the model-structure switches (default: those of the VQ-VAE run); with
+    ``ablation.vqvae`` False, `vqvae_run` is None and `preset_name` names the preset.
+    `single_step` trains on each window's last code only.
+    """
     run = build(vqvae_run, data, out, lookahead, steps, batch, device, resume, cache_dir, augment,
-                seed, beat_weight, code_noise)
+                seed, beat_weight, code_noise, single_step, ablation, preset_name)
     try:
         metrics = loop(run, progress)
         bundle = export(run, metrics)

@@ -23,7 +23,8 @@ from pathlib import Path
 import torch
 from torch.nn.parallel import DistributedDataParallel
 
-from midget.config import ModelConfig, TrainConfig, load_config, preset
+from midget.bundle import build_vqvae
+from midget.config import AblationConfig, ModelConfig, TrainConfig, load_config, preset
 from midget.data import windows as W
 from midget.errors import MidgetError
 from midget.models.vqvae import MotionVQVAE
@@ -51,10 +52,12 @@ class Run:
 
 def build(preset_name: str, data: str, out, steps: int | None = None, batch: int | None = None,
           device: str = "cpu", resume: bool = False, cache_dir=None, augment: bool = True,
-          seed: int | None = None) -> Run:
+          seed: int | None = None, ablation: AblationConfig | None = None) -> Run:
     cfg = preset(preset_name)
     tc = L.dataclass_replace(cfg.vqvae_train, steps=steps, batch=batch, seed=seed)
-    cfg = L.dataclass_replace(cfg, vqvae_train=tc)
+    cfg = L.dataclass_replace(cfg, vqvae_train=tc, ablation=ablation)
+    if not cfg.ablation.vqvae:
+        raise MidgetError("ablation vqvae=False: there is no VQ-VAE to train (stage 2 runs without one)")
     rt = L.setup_runtime(device)
     out = Path(out)
     ckpt = L.check_run_start(out, resume, tc.batch, rt)
@@ -65,7 +68,7 @@ def build(preset_name: str, data: str, out, steps: int | None = None, batch: int
     settings = {"data": str(root), "augment": augment, "world_size": rt.world_size}
 
     torch.manual_seed(tc.seed)  # same initial weights on every rank
-    model = MotionVQVAE(cfg.vqvae)
+    model = build_vqvae(cfg)
     model.set_normalisation(train.stats())
     model.to(rt.device)
     optimizer = torch.optim.Adam(model.parameters(), lr=tc.lr, betas=tc.betas)
@@ -91,7 +94,7 @@ def validate(model: MotionVQVAE, windows: W.MotionWindows, device: torch.device,
     was_training = model.training
     model.eval()
     err_rel = err_world = frames = 0.0
-    used_up, used_down = set(), set()
+    used = [set() for _ in model.halves]
     for raw in windows.batches(batch):
         raw = raw.to(device)  # (B, W, 24, 3)
         gt = W.raw_to_joints(raw)  # (B, W, 24, 3), root integrated from 0
@@ -101,12 +104,13 @@ def validate(model: MotionVQVAE, windows: W.MotionWindows, device: torch.device,
         err_world += (pred - gt).norm(dim=-1).mean(-1).sum().item()
         err_rel += (W.root_relative(pred) - W.root_relative(gt)).norm(dim=-1)[..., 1:].mean(-1).sum().item()
         frames += gt.shape[0] * gt.shape[1]
-        used_up.update(cu.unique().tolist())
-        used_down.update(cd.unique().tolist())
+        for seen, codes in zip(used, (cu, cd)):
+            seen.update(codes.unique().tolist())
     model.train(was_training)
     k = model.cfg.n_codes
+    names = ("codes_used_up", "codes_used_down") if model.two_codebooks else ("codes_used",)
     return {"mpjpe_mm": 1000 * err_rel / frames, "mpjpe_world_mm": 1000 * err_world / frames,
-            "codes_used_up": 100 * len(used_up) / k, "codes_used_down": 100 * len(used_down) / k}
+            **{name: 100 * len(seen) / k for name, seen in zip(names, used)}}
 
 
 # ----------------------------------------------------------------------------- loop
@@ -147,14 +151,16 @@ def loop(run: Run, progress: bool = True, log_every: int = 10) -> dict:
     while run.step < tc.steps:
         terms = train_step(run)
         run.step += 1
-        up, down = run.model.up.quantizer.stats(), run.model.down.quantizer.stats()
-        usage = (up["usage"] + down["usage"]) / 2
+        stats = [half.quantizer.stats() for half in run.model.halves]
+        usage = sum(s["usage"] for s in stats) / len(stats)
         bar.update(1)
         bar.set_postfix(loss=f"{terms['loss']:.4f}", usage=f"{usage:.0f}%", refresh=False)
         if run.step % log_every == 0 or run.step == tc.steps:
             rate = (run.step - s0) / max(time.perf_counter() - t0, 1e-9)
-            logger.log(step=run.step, split="train", **terms, usage_up=up["usage"], usage_down=down["usage"],
-                       perplexity_up=up["perplexity"], perplexity_down=down["perplexity"],
+            names = ("up", "down") if len(stats) == 2 else ("body",)
+            codebooks = {f"{kind}_{name}": s[kind] for kind in ("usage", "perplexity")
+                         for name, s in zip(names, stats)}
+            logger.log(step=run.step, split="train", **terms, **codebooks,
                        steps_per_s=rate, lr=run.optimizer.param_groups[0]["lr"])
         if run.step % tc.val_every == 0 or run.step == tc.steps:
             if rt.is_main:
@@ -171,9 +177,11 @@ def loop(run: Run, progress: bool = True, log_every: int = 10) -> dict:
 
 def train_vqvae(preset_name: str, data: str, out, steps: int | None = None, batch: int | None = None,
                 device: str = "cpu", resume: bool = False, cache_dir=None, augment: bool = True,
-                seed: int | None = None, progress: bool = True) -> dict:
-    """Train (or resume) a VQ-VAE run; returns the last validation metrics and paths."""
-    run = build(preset_name, data, out, steps, batch, device, resume, cache_dir, augment, seed)
+                seed: int | None = None, progress: bool = True,
+                ablation: AblationConfig | None = None) -> dict:
+    """Train (or resume) a VQ-VAE run; returns the last validation metrics and paths.
+    `ablation` (default: all switches on) is stored in vqvae.json for stage 2."""
+    run = build(preset_name, data, out, steps, batch, device, resume, cache_dir, augment, seed, ablation)
     try:
         metrics = loop(run, progress)
         weights = export(run)
@@ -193,6 +201,6 @@ def load_vqvae(run_dir, device: str | torch.device = "cpu") -> MotionVQVAE:
     except json.JSONDecodeError as exc:
         raise MidgetError(f"{cfg_path}: not valid JSON ({exc.msg})") from None
     cfg = load_config(ModelConfig, saved, str(cfg_path))
-    model = MotionVQVAE(cfg.vqvae)
+    model = build_vqvae(cfg)
     L.load_weights(model, run_dir / "vqvae.safetensors")
     return model.to(device).eval()
