@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 APT_PKGS := libportaudio2 libegl1 libgl1 libgles2 libegl-mesa0 libgl1-mesa-dri xvfb xauth
 
-.PHONY: setup demo test bench clean system
+.PHONY: setup demo test bench clean system default-model
 
 setup: $(STAMP)
 
@@ -34,6 +34,18 @@ demo: setup
 test: setup
 	@$(MAKE) --no-print-directory system
 	$(PY) -m pytest -q
+
+# The shipped model (midget/weights/default): the small preset on the synthetic corpus,
+# seed 0, one torch thread per stage (about 25 + 75 minutes on one core of a 2-core CPU).
+DEFAULT_DATA := synthetic:600x32
+DEFAULT_RUN := runs/default
+default-model: setup
+	OMP_NUM_THREADS=1 $(VENV)/bin/midget train vqvae --preset small --data $(DEFAULT_DATA) --seed 0 \
+	  --steps 2000 --out $(DEFAULT_RUN)/vqvae
+	OMP_NUM_THREADS=1 $(VENV)/bin/midget train gpt --vqvae $(DEFAULT_RUN)/vqvae --data $(DEFAULT_DATA) \
+	  --seed 0 --steps 1000 --lookahead 0 --code-noise 0.15 --out $(DEFAULT_RUN)/gpt
+	rm -rf midget/weights/default && cp -r $(DEFAULT_RUN)/gpt/bundle midget/weights/default
+	$(VENV)/bin/python -c "from midget.bundle import load_bundle; load_bundle('default'); print('installed midget/weights/default')"
 
 bench: setup
 	$(VENV)/bin/midget bench all

@@ -170,3 +170,11 @@ def test_music_beats_from_audio_through_the_frontend(tmp_path):
     assert np.all(np.abs(np.diff(beats) - 30) <= 1)            # 120 BPM = 30 frames a beat
     offset = (beats[:, None] - np.round(clicks * 60)[None, :]).__abs__().min(axis=1)
     assert offset.max() <= 2
+
+
+def test_table_columns_stay_apart_with_a_wide_value():
+    from midget.metrics.evaluate import Scores, format_table
+    table = format_table({"A": Scores(n=1, fid_k=1.0, div_k=3.83, div_g=58689.81, ba=0.25),
+                          "B": Scores(n=1, fid_k=2.0)})
+    row = table.splitlines()[2].split()
+    assert row == ["A", "1.00", "n/a", "3.83", "58689.81", "0.2500", "n/a"]

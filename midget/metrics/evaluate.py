@@ -217,11 +217,13 @@ def _cell(value, digits: int) -> str:
 def format_table(rows: dict) -> str:
     """The rows in the layout of the paper's Table 1, with footnotes for undefined cells."""
     width = max(12, *(len(k) for k in rows)) + 2
-    head = "Method".ljust(width) + "".join(f"{h:>9}" for _, h in COLUMNS)
+    cells = {label: [_cell(getattr(s, key), 4 if key in ("ba", "bc") else 2) for key, _ in COLUMNS]
+             for label, s in rows.items()}
+    col = max(9, 2 + max(len(c) for row in cells.values() for c in row))  # a wide value keeps a gap
+    head = "Method".ljust(width) + "".join(f"{h:>{col}}" for _, h in COLUMNS)
     lines = [head, "-" * len(head)]
-    for label, s in rows.items():
-        cells = [_cell(getattr(s, key), 4 if key in ("ba", "bc") else 2) for key, _ in COLUMNS]
-        lines.append(label.ljust(width) + "".join(f"{c:>9}" for c in cells))
+    for label, row in cells.items():
+        lines.append(label.ljust(width) + "".join(f"{c:>{col}}" for c in row))
     for label, s in rows.items():
         for note in s.notes:
             lines.append(f"  {label}: {note}")
