@@ -10,7 +10,11 @@ samples received and never by wall time.
 Sources share one interface: `start()`, `stop()`, `ring`, `samplerate`, `finished`
 (a file or synthetic source has delivered everything), `stats` (overflows, underflows,
 blocks). `read_virtual(block)` pulls the next block directly without any device or
-clock, for tests, rendering and soak runs ("virtual time").
+clock, for tests, rendering and soak runs ("virtual time"). A source that stops
+delivering (device unplugged, file read error) says why in `failed`;
+`RecoveringSource` wraps a live input so the clock runs on through silence and the
+input is reopened with backoff. Files are streamed from disk (`FileSource`), so a
+source's memory does not depend on the length of the file.
 """
 
 from __future__ import annotations
@@ -136,6 +140,7 @@ class _Source:
         self.ring = RingBuffer(int(self.samplerate * ring_seconds))
         self.stats = SourceStats()
         self.finished = False
+        self.failed = ""       # why the source stopped delivering (device gone, read error)
 
     def start(self) -> None: ...
 
@@ -160,6 +165,7 @@ class MicSource(_Source):
         self.blocksize, self.latency = blocksize, latency
         super().__init__(ring_seconds)
         self.stream = None
+        self._closing = False
 
     def _callback(self, indata, frames, time_info, status):  # audio thread: copy and count only
         if status.input_overflow:
@@ -167,60 +173,61 @@ class MicSource(_Source):
         self.stats.blocks += 1
         self.ring.write(indata[:, 0] if indata.shape[1] == 1 else indata.mean(axis=1))
 
+    def _finished(self) -> None:  # PortAudio: the stream became inactive
+        if not self._closing:
+            self.failed = f"input device {self.name!r} stopped"
+
     def start(self) -> None:
+        self._closing = False
         try:
             self.stream = self.sd.InputStream(device=self.device, channels=1, samplerate=self.samplerate,
                                               blocksize=self.blocksize, latency=self.latency,
-                                              dtype="float32", callback=self._callback)
+                                              dtype="float32", callback=self._callback,
+                                              finished_callback=self._finished)
             self.stream.start()
         except Exception as exc:
             raise MidgetError(f"cannot open input device {self.name!r}: {exc}") from None
 
     def stop(self) -> None:
+        self._closing = True
         if self.stream is not None:
-            self.stream.stop()
-            self.stream.close()
-            self.stream = None
+            try:
+                self.stream.stop()
+            finally:
+                self.stream.close()
+                self.stream = None
 
 
-class ArraySource(_Source):
-    """Audio already in memory (a loaded file or a synthetic signal), fed in real time.
+class _BlockSource(_Source):
+    """A source that yields its audio block by block: played, fed at real-time pace, or
+    pulled in virtual time. Subclasses provide `_read(n)` -> (channels (k, C), mono (k,))."""
 
-    With `playback`, the sound card's output callback is the clock: each block it plays
-    is copied into the ring at the same moment. Without playback, a feeder thread
-    writes blocks at real-time pace (or `read_virtual` pulls them with no clock at all).
-    """
+    channels: int = 1
 
-    def __init__(self, audio: np.ndarray, samplerate: int, playback: bool = False,
-                 blocksize: int = 512, ring_seconds: float = 10.0, loop: bool = False):
-        audio = np.asarray(audio, dtype=np.float32)
-        self.audio = audio if audio.ndim == 2 else audio[:, None]  # (N, channels) for playback
-        self.mono = _downmix(self.audio).astype(np.float32)
-        self.samplerate = int(samplerate)
-        self.playback, self.blocksize, self.loop = playback, blocksize, loop
+    def __init__(self, playback: bool, blocksize: int, ring_seconds: float):
+        self.playback, self.blocksize = playback, blocksize
         super().__init__(ring_seconds)
-        self.pos = 0
         self._stream = None
         self._thread = None
         self._stop = threading.Event()
 
-    @property
-    def duration(self) -> float:
-        return len(self.mono) / self.samplerate
+    def _read(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
 
     def _next(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """The next n frames (channels, mono); shorter or empty at the end."""
-        if self.loop and self.pos >= len(self.mono):
-            self.pos = 0
-        a, b = self.pos, min(self.pos + n, len(self.mono))
-        self.pos = b
-        if b >= len(self.mono) and not self.loop:
-            self.finished = True
-        return self.audio[a:b], self.mono[a:b]
+        """The next n frames; in the device and feeder threads a failure marks the source
+        failed (`failed` says why) instead of escaping into PortAudio or killing the thread."""
+        try:
+            return self._read(n)
+        except Exception as exc:
+            self.failed = str(exc) if isinstance(exc, MidgetError) else f"{type(exc).__name__}: {exc}"
+            empty = np.zeros((0, self.channels), np.float32)
+            return empty, empty[:, 0]
 
     def read_virtual(self, n: int | None = None) -> np.ndarray:
-        """Pull the next block with no device and no clock (virtual time)."""
-        _, mono = self._next(n or self.blocksize)
+        """Pull the next block with no device and no clock (virtual time); a read error
+        raises here (the caller decides what a failed source means)."""
+        _, mono = self._read(n or self.blocksize)
         if len(mono):
             self.ring.write(mono)
             self.stats.blocks += 1
@@ -240,7 +247,7 @@ class ArraySource(_Source):
     def _feed(self) -> None:
         t0 = time.perf_counter()
         sent = 0
-        while not self._stop.is_set() and not self.finished:
+        while not self._stop.is_set() and not self.finished and not self.failed:
             _, mono = self._next(self.blocksize)
             if len(mono):
                 self.ring.write(mono)
@@ -255,7 +262,7 @@ class ArraySource(_Source):
         if self.playback:
             sd = import_sounddevice()
             try:
-                self._stream = sd.OutputStream(samplerate=self.samplerate, channels=min(self.audio.shape[1], 2),
+                self._stream = sd.OutputStream(samplerate=self.samplerate, channels=min(self.channels, 2),
                                                blocksize=self.blocksize, dtype="float32",
                                                callback=self._out_callback)
                 self._stream.start()
@@ -276,16 +283,262 @@ class ArraySource(_Source):
             self._thread = None
 
 
+class ArraySource(_BlockSource):
+    """Audio already in memory (a synthetic signal, a test), fed in real time.
+
+    With `playback`, the sound card's output callback is the clock: each block it plays
+    is copied into the ring at the same moment. Without playback, a feeder thread
+    writes blocks at real-time pace (or `read_virtual` pulls them with no clock at all).
+    """
+
+    def __init__(self, audio: np.ndarray, samplerate: int, playback: bool = False,
+                 blocksize: int = 512, ring_seconds: float = 10.0, loop: bool = False):
+        audio = np.asarray(audio, dtype=np.float32)
+        self.audio = audio if audio.ndim == 2 else audio[:, None]  # (N, channels) for playback
+        self.channels = self.audio.shape[1]
+        self.mono = _downmix(self.audio).astype(np.float32)
+        self.samplerate = int(samplerate)
+        self.loop = loop
+        super().__init__(playback, blocksize, ring_seconds)
+        self.pos = 0
+
+    @property
+    def duration(self) -> float:
+        return len(self.mono) / self.samplerate
+
+    def _read(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The next n frames (channels, mono); shorter or empty at the end."""
+        if self.loop and self.pos >= len(self.mono):
+            self.pos = 0
+        a, b = self.pos, min(self.pos + n, len(self.mono))
+        self.pos = b
+        if b >= len(self.mono) and not self.loop:
+            self.finished = True
+        return self.audio[a:b], self.mono[a:b]
+
+
+class FileSource(_BlockSource):
+    """An audio file streamed from disk block by block: memory stays bounded however long
+    the file (a three-hour set holds one block, not three hours, in memory).
+
+    The file is checked when opened (missing, empty, corrupt, unsupported codec, a WAV
+    cut short: one-line MidgetErrors); a file whose compressed stream ends before its
+    header said simply ends there (`warning` says so). `start=N` begins at frame N, so
+    a reopened file goes on where it stopped. The file stays open
+    across stop/start (another model takes over the same source); it closes with the
+    source object.
+    """
+
+    def __init__(self, path, playback: bool = False, blocksize: int = 512,
+                 ring_seconds: float = 10.0, start: int = 0):
+        from midget.audio.io import AudioStream
+
+        self.path = str(path)
+        self.file = AudioStream(path, mono=False, strict=False)
+        self.samplerate, self.channels = self.file.samplerate, self.file.channels
+        super().__init__(playback, blocksize, ring_seconds)
+        if self.file.frames <= 0:              # libsndfile counts none: make sure there are some
+            self.file.read(1)                  # (raises for a file without samples)
+            self.file.seek(0)
+        if start:
+            self.file.seek(start)
+        self._lock = threading.Lock()
+
+    @property
+    def duration(self) -> float:
+        return self.file.duration
+
+    @property
+    def pos(self) -> int:
+        """Frames of the file delivered so far."""
+        return self.file.pos
+
+    @property
+    def warning(self) -> str:
+        return self.file.warning
+
+    def _read(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        with self._lock:
+            chans = self.file.read(n)
+        if len(chans) < n:
+            self.finished = True
+        return chans, _downmix(chans)
+
+
+class RecoveringSource(_Source):
+    """A live input that survives its device: when the inner source fails (it raises,
+    reports `failed`, or delivers nothing for `stall_s` while running), the audio
+    clock keeps running on silence, so the engine keeps dancing and rendering, and the
+    input is reopened with exponential backoff (`backoff_s` doubling up to
+    `max_backoff_s`) until it is back. The wrapped source writes straight into this
+    source's ring and statistics: one clock and one set of counters across reopenings.
+
+    Backoff is timed by the audio clock (samples of silence), so virtual-time runs
+    retry deterministically; in real time the silence is written at real-time pace.
+    `reopen(previous)` builds the replacement (a file resumes at `previous.pos`).
+    """
+
+    def __init__(self, reopen, first=None, backoff_s: float = 0.5, max_backoff_s: float = 8.0,
+                 stall_s: float = 1.0, ring_seconds: float = 10.0):
+        self.reopen_fn = reopen
+        self.inner = first if first is not None else reopen(None)   # the first open fails loudly
+        self._failed_source = None
+        self._started = 0.0
+        self.samplerate = self.inner.samplerate
+        super().__init__(ring_seconds)
+        self.backoff_s, self.max_backoff_s, self.stall_s = backoff_s, max_backoff_s, stall_s
+        self._adopt(self.inner)
+        self.lost = 0                # times the input was lost
+        self.reopened = 0            # times it came back
+        self.last_error = ""
+        self.silence_samples = 0     # samples of silence written while the input was away
+        self._wait = backoff_s       # current backoff
+        self._since_try = 0          # silence samples since the last reopening attempt
+        self._thread = None
+        self._stop = threading.Event()
+
+    # ------------------------------------------------------------------ state
+
+    @property
+    def ok(self) -> bool:
+        return self.inner is not None
+
+    @property
+    def finished(self) -> bool:
+        return self.inner is not None and self.inner.finished
+
+    @finished.setter
+    def finished(self, value) -> None:  # _Source.__init__ sets it; the inner source decides
+        pass
+
+    @property
+    def retry_in_s(self) -> float:
+        """Seconds of audio clock until the next reopening attempt (0 when the input is up)."""
+        return 0.0 if self.ok else max(0.0, self._wait - self._since_try / self.samplerate)
+
+    def status(self) -> str:
+        """One line for the HUD: empty while the input is up."""
+        if self.ok:
+            return ""
+        return (f"input lost ({self.last_error}); dancing to silence, "
+                f"reopening in {self.retry_in_s:.1f} s")
+
+    def _adopt(self, src) -> None:
+        src.ring, src.stats = self.ring, self.stats
+        self.inner = src
+
+    def _lose(self, reason: str) -> None:
+        src, self.inner = self.inner, None
+        self._failed_source = src
+        self.lost += 1
+        self.last_error = reason
+        self._wait, self._since_try = self.backoff_s, 0
+        try:
+            src.stop()
+        except Exception:   # a vanished device may fail to close as well
+            pass
+
+    def _try_reopen(self) -> bool:
+        self._since_try = 0
+        try:
+            src = self.reopen_fn(self._failed_source)
+            if src.samplerate != self.samplerate:
+                raise MidgetError(f"input came back at {src.samplerate} Hz, the session runs at "
+                                  f"{self.samplerate} Hz")
+            self._adopt(src)
+            if self._thread is not None:
+                src.start()
+        except Exception as exc:
+            self.inner = None
+            self.last_error = str(exc) if isinstance(exc, MidgetError) else f"{type(exc).__name__}: {exc}"
+            self._wait = min(self._wait * 2, self.max_backoff_s)
+            return False
+        self.reopened += 1
+        self._wait = self.backoff_s
+        return True
+
+    def _silence(self, n: int) -> np.ndarray:
+        block = np.zeros(n, np.float32)
+        self.ring.write(block)
+        self.silence_samples += n
+        self._since_try += n
+        return block
+
+    # ------------------------------------------------------------------ virtual time
+
+    def read_virtual(self, n: int | None = None) -> np.ndarray:
+        n = n or getattr(self.inner or self._failed_source, "blocksize", 512)
+        if self.inner is None and self._since_try >= self._wait * self.samplerate:
+            self._try_reopen()
+        if self.inner is not None:
+            try:
+                if self.inner.failed:
+                    raise MidgetError(self.inner.failed)
+                return self.inner.read_virtual(n)
+            except Exception as exc:
+                self._lose(str(exc) if isinstance(exc, MidgetError) else f"{type(exc).__name__}: {exc}")
+        return self._silence(n)
+
+    # ------------------------------------------------------------------ real time
+
+    def start(self) -> None:
+        self._stop.clear()
+        if self.inner is not None:       # else the watcher reopens it
+            self.inner.start()
+        self._started = time.perf_counter()
+        self._thread = threading.Thread(target=self._watch, name="input-watch", daemon=True)
+        self._thread.start()
+
+    def _watch(self, period: float = 0.01) -> None:
+        """Watch the inner source; while it is away, write silence at real-time pace."""
+        lost_at, written = time.perf_counter(), 0     # (started while the input was away)
+        while not self._stop.wait(period):
+            now = time.perf_counter()
+            if self.inner is not None:
+                quiet = now - max(self.ring.last_write, self._started)
+                why = self.inner.failed or (f"no audio for {quiet:.1f} s" if quiet > self.stall_s
+                                            and not self.inner.finished else "")
+                if not why:
+                    continue
+                self._lose(why)
+                lost_at, written = now, 0
+            due = int((now - lost_at) * self.samplerate) - written
+            if due > 0:
+                self._silence(due)
+                written += due
+            if self._since_try >= self._wait * self.samplerate and self._try_reopen():
+                self._started = time.perf_counter()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        if self.inner is not None:
+            self.inner.stop()
+
+
 def open_source(spec: str, playback: bool = True, samplerate: int | None = None,
-                blocksize: int = 256, latency: str | float = "low") -> _Source:
-    """`mic`, `mic:NAME`, `synthetic[:STYLE]`, or a file path -> a source (not started)."""
+                blocksize: int = 256, latency: str | float = "low", start: int = 0) -> _Source:
+    """`mic`, `mic:NAME`, `synthetic[:STYLE]`, or a file path -> a source (not started).
+
+    A file is streamed from disk (bounded memory), from frame `start`.
+    """
     if spec == "mic" or spec.startswith("mic:"):
         return MicSource(spec[4:] or None, samplerate, blocksize, latency)
     if spec == "synthetic" or spec.startswith("synthetic:"):
         from midget.data.synthetic import render_song
         audio, sr = render_song(style=spec[10:] or None, seconds=120.0, seed=0)
         return ArraySource(audio, sr, playback=playback, blocksize=blocksize, loop=True)
-    path = Path(spec)
-    from midget.audio.io import load_audio
-    audio, sr = load_audio(path, mono=False)
-    return ArraySource(audio, sr, playback=playback, blocksize=blocksize)
+    return FileSource(Path(spec), playback=playback, blocksize=blocksize, start=start)
+
+
+def open_live_source(spec: str, playback: bool = True, samplerate: int | None = None,
+                     blocksize: int = 256, latency: str | float = "low") -> RecoveringSource:
+    """`open_source` wrapped to survive the input going away: reopened with backoff (a
+    device by the same name and rate, a file from where it stopped)."""
+    def reopen(previous):
+        rate = samplerate if previous is None else previous.samplerate
+        start = getattr(previous, "pos", 0) if isinstance(previous, FileSource) else 0
+        return open_source(spec, playback, rate, blocksize, latency, start=start)
+    return RecoveringSource(reopen)

@@ -16,6 +16,18 @@ gap. Nothing ever blocks the audio callback or the render loop.
 Virtual time. `run_virtual()` pulls the source block by block with no device and no
 clock, as fast as the CPU allows; the timeline then equals offline `generate()` of the
 same audio and seed (the test of the one-path invariant).
+
+Faults. The show goes on through each of them, and `EngineStats` counts it for the HUD:
+- samples the ring dropped (the worker fell a whole ring behind) are replaced by
+  silence of the same length, so the dance stays on the audio clock (`gaps`);
+- non-finite input samples become 0 (`bad_samples`);
+- an exception inside generation starts a new dance with the next seed from the seed
+  pose, on the same audio clock (`errors`, `last_error`);
+- a chunk with NaN/Inf joints is never shown: it and the rest of its block are
+  discarded, the timeline holds the last good pose, and a new dance starts (`bad_chunks`);
+- the recorder hook still receives every audio block, so recordings keep their clock.
+An input that disappears is the source's business (`RecoveringSource`): the clock runs
+on through silence, which the engine dances to like any other audio.
 """
 
 from __future__ import annotations
@@ -50,8 +62,9 @@ class Timeline:
     def dancers(self) -> int:
         return self.frames.shape[1]
 
-    def add(self, chunk: PoseChunk) -> None:
-        start = chunk.start_frame
+    def add(self, chunk: PoseChunk, offset: int = 0) -> None:
+        """Write a chunk at its frames (+ `offset`: where its session started on the clock)."""
+        start = chunk.start_frame + offset
         data = np.swapaxes(chunk.joints, 0, 1)           # (8, N, 24, 3)
         with self.lock:
             if start > self.end and self.end > 0:         # hold the last pose over a gap
@@ -96,9 +109,12 @@ class EngineStats:
     bpm: float = 0.0
     beat_phase: float = 0.0       # 0..1 since the last beat
     beat: bool = False            # a beat flag in the newest chunk
-    overflows: int = 0
-    ring_dropped: int = 0
-    errors: int = 0
+    overflows: int = 0            # input blocks the device reported as overflowed
+    ring_dropped: int = 0         # samples the ring dropped (the worker fell behind)
+    gaps: int = 0                 # times dropped samples were replaced by silence
+    bad_samples: int = 0          # non-finite input samples replaced by 0
+    errors: int = 0               # exceptions inside generation (each: a new dance)
+    bad_chunks: int = 0           # chunks with NaN/Inf joints discarded (each: a new dance)
     last_error: str = ""
 
 
@@ -113,6 +129,10 @@ class Engine:
         self.session = DanceSession(bundle, seed=seed, temperature=temperature, top_k=top_k,
                                     dancers=dancers)
         self.timeline = Timeline(dancers)
+        # the session starts at the ring's read position: an engine built mid-stream
+        # (another model) keeps the dance on the audio clock
+        self._consumed = source.ring.read_pos      # samples of the clock fed to the session
+        self.frame_offset = int(round(self._consumed * FPS / source.samplerate))
         chunk_s = CODE_FRAMES / FPS
         # lookahead 0: chunk t is computed when its audio starts; show it after a margin
         # for the step itself. lookahead 1: it needs its own audio first (+1 chunk).
@@ -130,19 +150,34 @@ class Engine:
 
     # ------------------------------------------------------------------ processing
 
-    def process(self, samples: np.ndarray, arrived: float | None = None) -> list[PoseChunk]:
-        """Feed one block read from the ring; returns the chunks it produced."""
-        behind = self.source.ring.available() > self.max_backlog
+    def process(self, samples: np.ndarray, arrived: float | None = None,
+                catch_up: bool | None = None) -> list[PoseChunk]:
+        """Feed one block read from the ring; returns the chunks it produced (and showed).
+        `catch_up` (default: whether the ring holds more than the backlog allows)
+        generates only the newest chunk the block completes."""
+        samples = np.asarray(samples, np.float32)
+        self._consumed += len(samples)
+        finite = np.isfinite(samples)
+        if not finite.all():
+            self.stats.bad_samples += int(samples.size - np.count_nonzero(finite))
+            samples = np.where(finite, samples, np.float32(0.0))
+        behind = self.source.ring.available() > self.max_backlog if catch_up is None else catch_up
         t0 = time.perf_counter()
+        chunks: list[PoseChunk] = []
         with self._lock:
-            if self.paused:
-                self.session.frontend.push(samples, self.source.samplerate)  # keep the beat tracker fed
-                chunks = []
-            else:
-                chunks = self.session.push(samples, self.source.samplerate, catch_up=behind)
+            try:
+                if self.paused:
+                    self.session.frontend.push(samples, self.source.samplerate)  # keep the beat tracker fed
+                else:
+                    chunks = self._checked(self.session.push(samples, self.source.samplerate,
+                                                             catch_up=behind))
+            except Exception as exc:  # the show goes on: a new dance from the seed pose
+                self.stats.errors += 1
+                self.stats.last_error = f"{type(exc).__name__}: {exc}"
+                self.session.new_dance(self.session.seed + 1)
         dt = (time.perf_counter() - t0) * 1000
         for c in chunks:
-            self.timeline.add(c)
+            self.timeline.add(c, self.frame_offset)
         if chunks:
             self._step_ms.append(dt / len(chunks))
             if arrived is not None:
@@ -151,6 +186,32 @@ class Engine:
             self.on_chunk(chunks, samples)
         self._update_stats(bool(chunks))
         return chunks
+
+    def _checked(self, chunks: list[PoseChunk]) -> list[PoseChunk]:
+        """Chunks up to the first with non-finite joints; from there on, a new dance."""
+        for i, c in enumerate(chunks):
+            if not np.isfinite(c.joints).all():
+                self.stats.bad_chunks += len(chunks) - i
+                self.stats.last_error = f"non-finite joints in chunk {c.index}"
+                self.session.new_dance(self.session.seed + 1)
+                return chunks[:i]
+        return chunks
+
+    def drain(self, arrived: float | None = None) -> list[PoseChunk]:
+        """Process everything waiting in the ring; samples the ring dropped since the last
+        read are replaced by silence of their length first (blocks of at most a second,
+        catching up: the worker was a whole ring behind, and that audio is gone anyway)."""
+        start, samples = self.source.ring.read()
+        gap = start - self._consumed
+        out: list[PoseChunk] = []
+        if gap > 0:
+            self.stats.gaps += 1
+            step = int(self.source.samplerate)
+            for k in range(0, gap, step):
+                out += self.process(np.zeros(min(step, gap - k), np.float32), catch_up=True)
+        if len(samples):
+            out += self.process(samples, arrived)
+        return out
 
     def _update_stats(self, stepped: bool) -> None:
         s, sess = self.stats, self.session
@@ -177,17 +238,22 @@ class Engine:
         """Audio-to-pose latencies (ms) of the most recent chunks (up to 512)."""
         return np.fromiter(self._lat_ms, float)
 
-    def run_virtual(self, block: int | None = None) -> None:
-        """Drain the whole source in virtual time (no device, no clock)."""
+    def recent_step_ms(self) -> np.ndarray:
+        """Per-chunk step times (ms) of the most recent generating blocks (up to 512)."""
+        return np.fromiter(self._step_ms, float)
+
+    def run_virtual(self, block: int | None = None, until_s: float | None = None) -> None:
+        """Drain the source in virtual time (no device, no clock): to its end (then the
+        session is flushed), or until the audio clock reaches `until_s` seconds."""
         while not self.source.finished:
-            mono = self.source.read_virtual(block)
-            _, samples = self.source.ring.read()
-            if len(samples):
-                self.process(samples)
+            if until_s is not None and self.audio_time >= until_s:
+                return
+            self.source.read_virtual(block)
+            self.drain()
         with self._lock:
-            chunks = self.session.flush()
+            chunks = self._checked(self.session.flush())
         for c in chunks:
-            self.timeline.add(c)
+            self.timeline.add(c, self.frame_offset)
         if self.on_chunk is not None and chunks:
             self.on_chunk(chunks, np.zeros(0, np.float32))
 
@@ -198,15 +264,11 @@ class Engine:
                     break
                 self._stop.wait(0.002)
                 continue
-            arrived = self.source.ring.last_write
-            _, samples = self.source.ring.read()
             try:
-                self.process(samples, arrived)
-            except Exception as exc:  # the show goes on: a new dance from the seed pose
+                self.drain(self.source.ring.last_write)
+            except Exception as exc:  # outside generation (a hook): count it, keep the worker alive
                 self.stats.errors += 1
                 self.stats.last_error = f"{type(exc).__name__}: {exc}"
-                with self._lock:
-                    self.session.new_dance(self.session.seed + 1)
 
     # ------------------------------------------------------------------ control
 

@@ -1,4 +1,7 @@
-"""Heads-up display drawn over the preview: tempo, beat, latency, load, recording.
+"""Heads-up display drawn over the preview: tempo, beat, latency, load, recording, faults.
+
+Faults are counted, never hidden: input overflows and gaps (xruns), chunks skipped
+to catch up, dancers reset after a generation error, and a lost input.
 
 `HudState` is what the live engine reports each frame. `HudRenderer` turns it into a
 few textured quads: text is rasterised with Pillow's built-in font into small
@@ -48,6 +51,10 @@ class HudState:
     recording: bool = False
     paused: bool = False
     message: str = ""
+    xruns: int = 0                   # input overflows + gaps the engine filled with silence
+    skipped: int = 0                 # chunks skipped to catch up
+    resets: int = 0                  # dancers reset after a generation error or NaN output
+    input_lost: bool = False         # the input is away; the dance goes on to silence
     show_help: bool = False
     hint: bool = True                # the "h  help" hint in the corner (off in videos: no keys)
 
@@ -68,6 +75,11 @@ def status_line(state: HudState) -> str:
     parts.append(f"dancers {state.dancers}")
     if state.temperature is not None:
         parts.append(f"temp {state.temperature:.2f}")
+    for label, n in (("xruns", state.xruns), ("skipped", state.skipped), ("resets", state.resets)):
+        if n:
+            parts.append(f"{label} {n}")
+    if state.input_lost:
+        parts.append("NO INPUT")
     return "   ".join(parts)
 
 

@@ -13,7 +13,7 @@ import contextlib
 import time
 from dataclasses import dataclass
 
-from app.audio_input import open_source
+from app.audio_input import open_live_source
 from app.engine import Engine
 from app.hud import HudState, beat_flash
 from midget.bundle import available, load_bundle
@@ -46,11 +46,13 @@ RECORDINGS = "recordings"          # where `r` puts sessions when --record is no
 
 
 class LiveApp:
-    def __init__(self, opts: LiveOptions):
+    """`source`: an already opened source (default: `opts.input`, reopened if it goes away)."""
+
+    def __init__(self, opts: LiveOptions, source=None):
         self.opts = opts
         self.bundle = load_bundle(opts.bundle)
-        self.source = open_source(opts.input, playback=opts.playback, blocksize=opts.blocksize,
-                                  latency=opts.latency)
+        self.source = source or open_live_source(opts.input, playback=opts.playback,
+                                                 blocksize=opts.blocksize, latency=opts.latency)
         self.engine = Engine(self.bundle, self.source, dancers=opts.dancers, seed=opts.seed,
                              temperature=opts.temperature, top_k=opts.top_k)
         self.senders = []
@@ -151,14 +153,17 @@ class LiveApp:
     def hud(self, recording: bool = False) -> HudState:
         s = self.engine.stats
         msg = self.message if time.monotonic() < self._message_until else ""
+        msg = msg or (self.source.status() if hasattr(self.source, "status") else "")
         if s.dropped:
             msg = msg or f"generation behind: {s.dropped} chunks skipped"
-        if s.errors:
-            msg = msg or f"generation error, dancer reset ({s.last_error})"
+        if s.errors or s.bad_chunks:
+            msg = msg or f"generation fault, dancer reset ({s.last_error})"
         return HudState(bpm=s.bpm or None, beat_flash=beat_flash(s.beat_phase),
                         latency_ms=s.latency_ms_p99 or None, load=s.load or None,
                         dancers=self.engine.session.n, temperature=self.engine.session.temperature,
-                        recording=recording, paused=self.engine.paused, message=msg)
+                        recording=recording, paused=self.engine.paused, message=msg,
+                        xruns=s.overflows + s.gaps, skipped=s.dropped, resets=s.errors + s.bad_chunks,
+                        input_lost=not getattr(self.source, "ok", True))
 
     def send(self, poses) -> None:
         s = self.engine.stats

@@ -244,6 +244,7 @@ class Recorder:
         self.error = ""
         self.outputs: dict = {}
         self.skipped = 0          # chunks for another number of dancers than the recording's
+        self.note = ""            # why the recording ended early, for the manifest
         self._queue: queue.Queue = queue.Queue(maxsize=QUEUE_ITEMS)
         self._accepting = False
         self._first = True
@@ -274,8 +275,11 @@ class Recorder:
         """Accepting audio and poses (False once stopped or stopped by an error)."""
         return self._accepting
 
-    def stop(self) -> None:
-        """Stop recording; the writer thread finishes the streams and builds the outputs."""
+    def stop(self, note: str = "") -> None:
+        """Stop recording; the writer thread finishes the streams and builds the outputs.
+        `note` (e.g. "interrupted") goes into the manifest's result."""
+        if note and not self.note:
+            self.note = note
         with self._lock:
             if self.engine.on_chunk == self.on_chunk:
                 self.engine.on_chunk = None
@@ -346,7 +350,7 @@ class Recorder:
         if self.error:  # stopped by an error raised in on_chunk
             return
         try:
-            self.outputs = build_outputs(self.dir, video=self.video, size=self.video_size)
+            self.outputs = build_outputs(self.dir, video=self.video, size=self.video_size, note=self.note)
         except MidgetError as exc:
             self._fail(f"recording kept as streams only: {exc}")
             return
@@ -439,11 +443,13 @@ def frames_on_grid(chunk: np.ndarray, joints: np.ndarray, first_frame: int, fram
     return out[:, src]
 
 
-def build_outputs(directory, video: bool = False, size=(1280, 720), progress: bool = False) -> dict:
+def build_outputs(directory, video: bool = False, size=(1280, 720), progress: bool = False,
+                  note: str = "") -> dict:
     """session.npz, dancer_K.bvh (and session.mp4) from a session's streams: finalise = recover.
 
     The dance covers the recorded audio (the frames a crash cut short are not invented):
-    `frames` = the lesser of the audio's length and the last recorded chunk.
+    `frames` = the lesser of the audio's length and the last recorded chunk. `note` says
+    in the manifest's result why the recording ended early (interrupted, disk full).
     """
     from midget.export import save_motion
     from midget.motion import Motion
@@ -473,6 +479,7 @@ def build_outputs(directory, video: bool = False, size=(1280, 720), progress: bo
             np.savez(f, **arrays)
         os.replace(tmp, d / NPZ)
     except OSError as exc:
+        tmp.unlink(missing_ok=True)
         raise MidgetError(f"{d / NPZ}: cannot write ({exc.strerror or exc})") from None
     paths = [str(d / NPZ)]
     for k in range(lay.dancers):
@@ -482,6 +489,7 @@ def build_outputs(directory, video: bool = False, size=(1280, 720), progress: bo
         paths.append(render_video(joints, d / VIDEO, audio_path=d / AUDIO, size=size,
                                   fps=lay.fps, progress=progress)["path"])
     result = {"frames": frames, "seconds": frames / lay.fps, "chunks": int(len(s.chunk)),
+              **({"note": note} if note else {}),
               "audio_seconds": s.audio_samples / lay.samplerate, "outputs": paths}
     _update_manifest(d, result)
     return result

@@ -35,6 +35,9 @@ FORMAT = 1
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 CONFIG_FILE, WEIGHTS_FILE = "bundle.json", "model.safetensors"
 PARTS = ("vqvae", "music", "gpt")
+MAX_HEADER = 100_000_000            # safetensors' own limit on the JSON header (bytes)
+# First bytes of pickles: PROTO (protocol 2+), or the opcodes protocols 0/1 start with.
+PICKLE_FIRST_BYTES = (b"\x80", b"(", b"c", b"]", b"}", b"l", b"d", b"N", b"I")
 
 
 @dataclass
@@ -66,11 +69,40 @@ class Bundle:
 
 
 def build_models(cfg: ModelConfig):
-    """Fresh (randomly initialised) models for a config."""
-    from midget.models.gpt import CrossCondGPT
-    from midget.models.music import MusicExtractor
+    """Fresh (randomly initialised) models for a config; `cfg.ablation` picks the variant
+    of each part (docs/ablations.md)."""
+    vqvae, music, gpt = build_vqvae(cfg), build_music(cfg), build_gpt(cfg)  # this order: the same init
+    if gpt.cfg.music_dim != music.out_dim:
+        raise MidgetError(f"config gpt.music_dim: {gpt.cfg.music_dim}, but the music part "
+                          f"({type(music).__name__}) gives {music.out_dim} values a step")
+    return vqvae, music, gpt
+
+
+def build_vqvae(cfg: ModelConfig) -> torch.nn.Module:
+    """The motion part: the upper/lower VQ-VAE, a whole-body one, or (no VQ-VAE) ChunkPoses."""
+    if not cfg.ablation.vqvae:
+        from midget.models.pose_regressor import ChunkPoses
+        return ChunkPoses(cfg.vqvae)
     from midget.models.vqvae import MotionVQVAE
-    return MotionVQVAE(cfg.vqvae), MusicExtractor(cfg.music), CrossCondGPT(cfg.gpt)
+    return MotionVQVAE(cfg.vqvae, two_codebooks=cfg.ablation.two_codebooks)
+
+
+def build_music(cfg: ModelConfig) -> torch.nn.Module:
+    """The music part: the learned extractor, or the stacked frames of the "w/o Extractor" ablation."""
+    from midget.models.music import MusicExtractor, MusicStack
+    return MusicExtractor(cfg.music) if cfg.ablation.extractor else MusicStack(cfg.music)
+
+
+def build_gpt(cfg: ModelConfig) -> torch.nn.Module:
+    """The GPT: over codes (one or two streams), or regressing pose chunks without a VQ-VAE."""
+    if cfg.ablation.two_codebooks != (cfg.gpt.n_codes_down > 0):
+        raise MidgetError(f"config gpt.n_codes_down: {cfg.gpt.n_codes_down} does not fit "
+                          f"ablation.two_codebooks={cfg.ablation.two_codebooks} (0 means one code stream)")
+    if not cfg.ablation.vqvae:
+        from midget.models.pose_regressor import PoseRegressionGPT
+        return PoseRegressionGPT(cfg.gpt)
+    from midget.models.gpt import CrossCondGPT
+    return CrossCondGPT(cfg.gpt)
 
 
 def available() -> list[str]:
@@ -121,16 +153,35 @@ def resolve(name_or_path) -> Path:
 
 
 def _check_safetensors(path: Path) -> None:
-    """Refuse what is not a safetensors file before handing it to the parser."""
+    """Refuse what is not a safetensors file before handing it to the parser.
+
+    A pickle (any protocol) or a zip archive (torch.save) renamed to .safetensors is
+    refused from its first bytes, never parsed; a file cut short is named as truncated
+    (its header says how many bytes of tensors follow).
+    """
+    size = path.stat().st_size
     with open(path, "rb") as f:
         head = f.read(9)
-    if head[:2] == b"\x80\x04" or head[:1] == b"\x80" or head.startswith(b"PK"):
-        raise MidgetError(f"{path}: is a pickle/zip archive, not safetensors; refusing to load it")
-    if len(head) < 9:
-        raise MidgetError(f"{path}: truncated (no safetensors header)")
-    (n,) = struct.unpack("<Q", head[:8])
-    if head[8:9] != b"{" or n > path.stat().st_size - 8:
-        raise MidgetError(f"{path}: not a safetensors file (bad header)")
+        n = struct.unpack("<Q", head[:8])[0] if len(head) >= 8 else 0
+        if head[8:9] != b"{" or n > MAX_HEADER:   # not a safetensors header: say what it is
+            if head[:1] in PICKLE_FIRST_BYTES or head.startswith(b"PK"):
+                raise MidgetError(f"{path}: is a pickle/zip archive, not safetensors; refusing to load it")
+            if len(head) < 9:
+                raise MidgetError(f"{path}: not a safetensors file (truncated: no header)")
+            raise MidgetError(f"{path}: not a safetensors file (bad header)")
+        if n > size - 8:
+            raise MidgetError(f"{path}: not a safetensors file (truncated: the header alone needs "
+                              f"{n + 8} bytes, the file has {size})")
+        f.seek(8)
+        try:
+            header = json.loads(f.read(n))
+            end = max((int(v["data_offsets"][1]) for k, v in header.items() if k != "__metadata__"),
+                      default=0)
+        except (ValueError, TypeError, KeyError, IndexError, AttributeError):
+            raise MidgetError(f"{path}: not a safetensors file (unreadable header)") from None
+    if 8 + n + end > size:
+        raise MidgetError(f"{path}: not a safetensors file (truncated: {size} bytes, its header "
+                          f"describes {8 + n + end})")
 
 
 def load_bundle(name_or_path="default", device: str | torch.device = "cpu", verify: bool = True) -> Bundle:
@@ -147,7 +198,10 @@ def load_bundle(name_or_path="default", device: str | torch.device = "cpu", veri
             raise MidgetError(f"{d / CONFIG_FILE}: missing field {key!r}")
     if meta["format"] != FORMAT:
         raise MidgetError(f"{d / CONFIG_FILE}: bundle format {meta['format']} (this version reads {FORMAT})")
-    cfg = ModelConfig.from_dict(meta["config"])
+    try:
+        cfg = ModelConfig.from_dict(meta["config"])
+    except MidgetError as exc:
+        raise MidgetError(f"{d / CONFIG_FILE}: {exc}") from None
     wpath = d / WEIGHTS_FILE
     if not wpath.is_file():
         raise MidgetError(f"{wpath}: missing weights file")
@@ -158,12 +212,36 @@ def load_bundle(name_or_path="default", device: str | torch.device = "cpu", veri
         tensors = load_file(str(wpath))
     except (SafetensorError, OSError, ValueError) as exc:
         raise MidgetError(f"{wpath}: cannot read weights ({exc})") from None
-    vqvae, music, gpt = build_models(cfg)
+    try:
+        vqvae, music, gpt = build_models(cfg)
+    except (TypeError, ValueError, ZeroDivisionError, RuntimeError) as exc:
+        raise MidgetError(f"{d / CONFIG_FILE}: the config does not describe a buildable model "
+                          f"({type(exc).__name__}: {exc})") from None
+    where = f"{wpath} (config: preset {cfg.preset!r})"
     for part, model in zip(PARTS, (vqvae, music, gpt)):
         sd = {k[len(part) + 1:]: v for k, v in tensors.items() if k.startswith(part + ".")}
-        load_state_strict(model, sd, f"{wpath}: {part}")
+        load_state_strict(model, sd, f"{where}: {part}")
     stats = {k[6:]: v for k, v in tensors.items() if k.startswith("stats.")}
+    _check_tensors(wpath, tensors, stats, cfg)
     return Bundle(cfg, vqvae, music, gpt, stats, meta.get("info", {}), d).to(device).eval()
+
+
+def _check_tensors(wpath: Path, tensors: dict, stats: dict, cfg: ModelConfig) -> None:
+    """Refuse non-finite weights and missing or mis-sized feature statistics: either would
+    only show later, as a dancer that never appears or a KeyError deep in generation."""
+    for k, v in tensors.items():
+        if v.is_floating_point() and not bool(torch.isfinite(v).all()):
+            raise MidgetError(f"{wpath}: tensor {k!r} holds NaN or Inf values (damaged or diverged weights)")
+    from midget.audio.features import feature_dim
+    d = feature_dim(cfg.features)            # the session normalises the frontend's frames
+    for k in ("feat_mean", "feat_std"):
+        if k not in stats:
+            raise MidgetError(f"{wpath}: missing tensor 'stats.{k}' (music-feature statistics)")
+        if tuple(stats[k].shape) != (d,):
+            raise MidgetError(f"{wpath}: tensor 'stats.{k}' has shape {tuple(stats[k].shape)}, "
+                              f"the music frontend gives ({d},)")
+    if not bool((stats["feat_std"] > 0).all()):
+        raise MidgetError(f"{wpath}: tensor 'stats.feat_std' has values <= 0")
 
 
 def load_state_strict(model: torch.nn.Module, sd: dict, where: str) -> None:

@@ -14,6 +14,7 @@ reads and writes motion files; `midget convert`, generation and recording use th
 
 from __future__ import annotations
 
+import os
 import pickle
 import zipfile
 from pathlib import Path
@@ -77,19 +78,28 @@ def save_motion(path, motion: Motion, fps: float | None = None) -> Path:
         raise MidgetError(f"{path}: one dancer per {ext} file (joints {joints.shape})")
     if not path.parent.is_dir():
         raise MidgetError(f"{path.parent}: output directory does not exist")
+    part = path.with_name(f".{path.name}.part")   # renamed when whole: no half-written file
     try:
         if ext == ".npz":
             extra = {k: getattr(motion, k) for k in ("codes_up", "codes_down") if getattr(motion, k) is not None}
-            with open(path, "wb") as f:
+            with open(part, "wb") as f:
                 np.savez(f, joints=joints, fps=np.float64(src_fps), **extra)
         elif ext == ".pkl":
             poses, trans = sk.joints_to_smpl(joints.astype(np.float64))
             data = {"smpl_poses": poses, "smpl_trans": trans, "smpl_scaling": np.array([1.0]),
                     "smpl_loss": np.float64(0.0)}
-            with open(path, "wb") as f:
+            with open(part, "wb") as f:
                 pickle.dump(data, f, protocol=4)
         else:
-            bvh.write_bvh(path, bvh.joints_to_bvh(joints, src_fps))
+            bvh.write_bvh(part, bvh.joints_to_bvh(joints, src_fps))
+        os.replace(part, path)
     except OSError as exc:
+        part.unlink(missing_ok=True)
         raise MidgetError(f"{path}: cannot write ({exc.strerror})") from None
+    except MidgetError as exc:   # a writer's own message names the scratch file
+        part.unlink(missing_ok=True)
+        raise MidgetError(str(exc).replace(str(part), str(path))) from None
+    except BaseException:
+        part.unlink(missing_ok=True)
+        raise
     return path

@@ -21,10 +21,16 @@ runs the same operations on the same inputs whatever the block boundaries.
 Dancers share one batched GPT and decoder call; each has its own sampling generator
 (seed + k), so dancer k's dance does not depend on how many dancers run beside it only
 through sampling (they all hear the same music).
+
+Every ablation of docs/ablations.md runs through this same session and KV cache: with one
+whole-body codebook there is one code per chunk (`codes_down` is -1); without a VQ-VAE the
+GPT's output is the next chunk's pose itself, nothing is sampled (seeds and temperature
+change nothing) and both code arrays are -1.
 """
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,7 +48,7 @@ from midget.motion import Motion
 class PoseChunk:
     index: int                 # chunk number t
     joints: np.ndarray         # (N, 8, 24, 3) float32, metres, y-up
-    codes_up: np.ndarray       # (N,) int64
+    codes_up: np.ndarray       # (N,) int64 (-1: the model has no such codes, see the module docstring)
     codes_down: np.ndarray     # (N,)
 
     @property
@@ -76,6 +82,7 @@ class DanceSession:
         self.seed = seed
         self.temperature, self.top_k = float(temperature), top_k
         self.lookahead = bundle.cfg.gpt.lookahead_codes
+        self.continuous = not bundle.cfg.ablation.vqvae   # the GPT regresses pose chunks
         self.device = next(bundle.gpt.parameters()).device
         self.frontend = MusicFrontend(bundle.cfg.features)
         self.feat_mean = bundle.stats["feat_mean"].to(self.device, torch.float32)
@@ -113,14 +120,17 @@ class DanceSession:
         self.cache = b.gpt.init_cache(n)
         self.dec_state = b.vqvae.decoder_state(n)
         seed_pose = torch.as_tensor(self.seed_joints[None], device=self.device)
-        up, down = b.vqvae.encode_joints(seed_pose)                   # (1, 1)
-        self.prev_up = up[:, 0].expand(n).clone()                     # (N,)
-        self.prev_down = down[:, 0].expand(n).clone()
+        up, down = b.vqvae.encode_joints(seed_pose)                   # (1, 1) codes, or (1, 1, P) pose chunks
+        self.prev_up = up[:, 0].expand(n, *up.shape[2:]).clone()      # (N,) or (N, P)
+        self.prev_down = None if down is None else down[:, 0].expand(n, *down.shape[2:]).clone()
 
     # ------------------------------------------------------------------ steps
 
-    def _sample(self, logits: torch.Tensor) -> torch.Tensor:
-        """(N, K) logits -> (N,) codes: greedy at temperature 0, else top-k sampling."""
+    def _sample(self, logits: torch.Tensor | None) -> torch.Tensor | None:
+        """(N, K) logits -> (N,) codes: greedy at temperature 0, else top-k sampling. A
+        regressed pose chunk (no VQ-VAE) is the next chunk as it is."""
+        if logits is None or self.continuous:
+            return logits
         if self.temperature <= 0:
             return logits.argmax(-1)
         logits = logits.float() / self.temperature
@@ -133,10 +143,16 @@ class DanceSession:
 
     def _emit(self, up: torch.Tensor, down: torch.Tensor) -> PoseChunk:
         frames, self.dec_state = self.bundle.vqvae.decode_step(self.dec_state, up, down)  # (N, 8, 24, 3)
-        chunk = PoseChunk(self.next_chunk, frames.float().cpu().numpy(), up.cpu().numpy(), down.cpu().numpy())
+        chunk = PoseChunk(self.next_chunk, frames.float().cpu().numpy(), self._codes(up), self._codes(down))
         self.prev_up, self.prev_down = up, down
         self.next_chunk += 1
         return chunk
+
+    def _codes(self, codes: torch.Tensor | None) -> np.ndarray:
+        """(N,) codes as numpy; -1 where there are none (one codebook, or a pose chunk)."""
+        if codes is None or self.continuous:
+            return np.full(self.n, -1, np.int64)
+        return codes.cpu().numpy()
 
     def _gpt_step(self, token: torch.Tensor) -> PoseChunk:
         logits_up, logits_down = self.bundle.gpt.step(self.cache, token.expand(self.n, -1),
@@ -153,20 +169,21 @@ class DanceSession:
             self.pending = np.concatenate([self.pending, feats])
         ready = len(self.pending) // CODE_FRAMES
         tokens = []
-        for i in range(ready):
-            x = torch.as_tensor(self.pending[i * CODE_FRAMES:(i + 1) * CODE_FRAMES], device=self.device)
+        for _ in range(ready):   # frames leave `pending` only once their token exists
+            x = torch.as_tensor(self.pending[:CODE_FRAMES], device=self.device)
             x = ((x - self.feat_mean) / self.feat_std)[None]         # (1, 8, D)
             tokens.append(self.bundle.music.step(self.music_state, x))  # (1, M)
             self.tokens += 1
-        self.pending = self.pending[ready * CODE_FRAMES:]
+            self.pending = self.pending[CODE_FRAMES:]
         # music token c conditions chunk c + 1 - lookahead (chunk 0 is the seed)
-        steps = [tok for c, tok in zip(range(self.tokens - ready, self.tokens), tokens)
+        steps = [(c + 1 - self.lookahead, tok) for c, tok in zip(range(self.tokens - ready, self.tokens), tokens)
                  if c + 1 - self.lookahead >= 1]
         if catch_up and len(steps) > 1:
             self.dropped += len(steps) - 1
-            self.next_chunk += len(steps) - 1
             steps = steps[-1:]
-        out.extend(self._gpt_step(tok) for tok in steps)
+        for index, tok in steps:
+            self.next_chunk = index      # the chunk clock follows the music, even after a failed step
+            out.append(self._gpt_step(tok))
         return out
 
     def push(self, samples, sr: int, catch_up: bool = False) -> list[PoseChunk]:
@@ -184,20 +201,25 @@ class DanceSession:
 
 def generate(bundle: Bundle, song, sr: int | None = None, seed: int = 0, temperature: float = 1.0,
              top_k: int | None = None, dancers: int = 1, block: int = 1 << 15) -> Motion:
-    """A whole song (path or array at `sr`) -> Motion; the streaming session over the file."""
-    from midget.audio.io import load_audio
-    if not isinstance(song, np.ndarray):
-        audio, sr = load_audio(song)
-    else:
-        if sr is None:
-            raise MidgetError("generate(array) needs its sample rate")
-        audio = song
+    """A whole song (path or array at `sr`) -> Motion; the streaming session over the file
+    (read block by block, so memory grows with the dance, not with the audio)."""
+    from midget.audio.io import AudioStream
     session = DanceSession(bundle, seed=seed, temperature=temperature, top_k=top_k, dancers=dancers)
     chunks: list[PoseChunk] = []
-    for i in range(0, len(audio), block):
-        chunks.extend(session.push(audio[i:i + block], sr))
+    with contextlib.ExitStack() as stack:
+        if isinstance(song, np.ndarray):
+            if sr is None:
+                raise MidgetError("generate(array) needs its sample rate")
+            blocks = (song[i:i + block] for i in range(0, len(song), block))
+        else:
+            stream = stack.enter_context(AudioStream(song, quiet=True))
+            sr, blocks = stream.samplerate, stream.blocks(block)
+        samples = 0
+        for x in blocks:
+            chunks.extend(session.push(x, sr))
+            samples += len(x)
     chunks.extend(session.flush())
-    return chunks_to_motion(chunks, frames=int(np.ceil(len(audio) / sr * 60)), dancers=dancers)
+    return chunks_to_motion(chunks, frames=int(np.ceil(samples / sr * 60)), dancers=dancers)
 
 
 def chunks_to_motion(chunks: list[PoseChunk], frames: int | None = None, dancers: int = 1) -> Motion:
@@ -209,3 +231,22 @@ def chunks_to_motion(chunks: list[PoseChunk], frames: int | None = None, dancers
     if dancers == 1:
         joints, up, down = joints[0], up[0], down[0]
     return Motion(joints=joints, fps=60.0, codes_up=up, codes_down=down)
+
+
+def dances_for_split(bundle: Bundle, real, progress=None, label: str | None = None) -> dict:
+    """A dance for the song of every sequence of an evaluated split (`real`, a
+    `midget.metrics.sources.RealSource`), seed k for the k-th sequence so the dancers of one
+    song differ: the set `midget eval` scores a bundle by. Returns name -> joints
+    (T, 24, 3), 60 fps, y-up, checked by `prepare_joints`."""
+    from midget.metrics.prepare import prepare_joints
+
+    label = label or bundle.name
+    names = real.split_names
+    out = {}
+    for k, name in enumerate(progress(names) if progress else names):
+        song = real.music_file(name)
+        if song is None:
+            raise MidgetError(f"{name}: no music file to generate a dance for")
+        motion = generate(bundle, song, seed=k)
+        out[name] = prepare_joints(motion.joints, motion.fps, "y", f"{label} on {song}")
+    return out

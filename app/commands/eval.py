@@ -61,22 +61,13 @@ def generate_from_bundle(spec: str, real) -> dict:
     returns name -> joints (60 fps, y-up)."""
     try:
         from midget.bundle import load_bundle
-        from midget.generate import generate
+        from midget.generate import dances_for_split
     except ImportError as exc:
         what = "generating from a bundle" if Path(spec).exists() else \
             "no such directory of motions; as a bundle name, generating"
         raise MidgetError(f"{spec}: {what} needs midget.bundle and midget.generate ({exc})") from None
-    from midget.metrics.prepare import prepare_joints
 
-    bundle = load_bundle(spec)
-    out = {}
-    for k, name in enumerate(_progress("generating")(real.split_names)):
-        song = real.music_file(name)
-        if song is None:
-            raise MidgetError(f"{name}: no music file to generate a dance for")
-        motion = generate(bundle, song, seed=k)  # one seed per sequence: dancers of one song differ
-        out[name] = prepare_joints(motion.joints, motion.fps, "y", f"{spec} on {song}")
-    return out
+    return dances_for_split(load_bundle(spec), real, _progress("generating"), label=spec)
 
 
 def _generated(args, real) -> dict:

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import errno
+import os
+import shutil
+from pathlib import Path
+
 import numpy as np
 
 from midget.audio.features import BEAT_FLAG, MusicFrontend, bpm_of, column, feature_names
@@ -32,13 +37,31 @@ def run(args) -> int:
     if not args.output.endswith(".npy"):
         raise MidgetError(f"{args.output}: the output must be a .npy file")
     feats = MusicFrontend(cfg).extract(args.song)
+    out = Path(args.output)
+    part = out.with_name(f".{out.name}.part")   # renamed when whole: a full disk leaves nothing
     try:
-        np.save(args.output, feats)
+        with open(part, "wb") as f:
+            np.save(f, feats)
+        os.replace(part, out)
     except OSError as exc:
-        raise MidgetError(f"{args.output}: cannot write ({exc.strerror})") from None
+        part.unlink(missing_ok=True)
+        raise MidgetError(f"{args.output}: cannot write ({_why(exc, out.parent, feats.nbytes)})") from None
     beats = int(feats[:, column(cfg, BEAT_FLAG)].sum())
     bpm = float(bpm_of(feats[-1, column(cfg, "tempo")])) if len(feats) else 0.0
     print(f"wrote {args.output}: {feats.shape[0]} frames x {feats.shape[1]} features "
           f"({feats.shape[0] / cfg.fps:.2f} s at {cfg.fps:g} fps), {beats} beats, "
           f"tempo at the end {bpm:.1f} BPM")
     return 0
+
+
+def _why(exc: OSError, directory: Path, needed: int) -> str:
+    """The reason a write failed; numpy's short-write error carries no errno, so a full
+    disk is recognised by its free space."""
+    if exc.errno:
+        return exc.strerror or os.strerror(exc.errno)
+    try:
+        if shutil.disk_usage(directory).free < needed:
+            return os.strerror(errno.ENOSPC)
+    except OSError:
+        pass
+    return str(exc)

@@ -2,8 +2,9 @@
 
 The live engine runs on the song (in virtual time, as fast as the CPU allows, or at
 real-time pace with --realtime) with the recorder attached, exactly as `midget live
---record` records a show, minus the window. Stopping (the song ends, or Ctrl-C)
-finalises the session; a killed run is rebuilt by `midget recover DIR`.
+--record` records a show, minus the window. Stopping (the song ends, Ctrl-C, SIGTERM,
+or a read error in the song) finalises the session, the manifest saying why it ended
+early; a second signal exits at once, and a killed run is rebuilt by `midget recover DIR`.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import time
 
 from app.commands.generate import add_generation_args, check_generation_args
 from app.commands.live import parse_size
+from midget.errors import MidgetError
 
 
 def register(sub) -> None:
@@ -50,16 +52,23 @@ def run(args) -> int:
     rec = Recorder(args.out, engine, settings=settings, say=_say, realtime=args.realtime,
                    video=args.video, video_size=size).start()
     print(f"recording {args.song} ({source.duration:.1f} s) to {args.out}", flush=True)
+    note = "interrupted"
     try:
         if args.realtime:
             engine.start()
-            while not (source.finished and source.ring.available() == 0):
+            while not ((source.finished or source.failed) and source.ring.available() == 0):
                 time.sleep(0.05)
+            if source.failed:
+                raise MidgetError(source.failed)
         else:
             engine.run_virtual()
-    finally:
+        note = ""
+    except MidgetError as exc:
+        note = f"stopped by an error: {exc}"
+        raise
+    finally:  # a signal or an error finalises what was recorded (a second signal exits at once)
         engine.stop()
-        rec.stop()
+        rec.stop(note)
         rec.wait()
     print(f"generated {engine.session.next_chunk} chunks ({engine.stats.dropped} skipped to keep up)",
           flush=True)
