@@ -60,9 +60,11 @@ def test_retarget_real_file_has_smpl_bones_and_feet_on_the_floor(lead):
     assert 40 < err.mean() < 100                                   # proportions differ (measured 74)
 
 
-def test_retarget_of_a_scaled_smpl_skeleton_gives_the_motion_back(data_dir):
+def test_retarget_of_a_scaled_smpl_skeleton_gives_the_motion_back(data_dir, monkeypatch):
     """A real SMPL motion written as a BVH at 0.8 scale and 120 fps, retargeted through the
     identity name map: scale 1.25, every other frame of the motion (up to the floor), no error."""
+    from midget.data import aistpp
+    monkeypatch.setattr(aistpp, "_warned_scaling", False)  # the reader warns once per process
     with pytest.warns(UserWarning, match="no smpl_scaling"):
         seq = load_motion_pkl(data_dir / "sample_smpl_motion.pkl")
     bvh = B.joints_to_bvh(seq.joints.astype(np.float64), fps=120.0)

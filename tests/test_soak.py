@@ -55,13 +55,28 @@ def test_minutes_of_soak_keep_time_and_memory():
 
 
 def test_soak_command_prints_every_figure(tmp_path, capsys):
+    from midget.bundle import save_bundle
+
+    d = save_bundle(tiny_bundle(), tmp_path / "tiny")
     out = tmp_path / "soak.json"
-    assert main(["soak", "--hours", "0.004", "--accelerated", "--preset", "tiny",
+    assert main(["soak", "--hours", "0.004", "--accelerated", "--bundle", str(d),
                  "--report-every", "0.1", "--json", str(out)]) == 0
     text = capsys.readouterr().out
     for figure in ("simulated 0:00:1", "steps", "step time ms p50", "p99", "max",
                    "resident memory: start", "end", "drift against the audio clock: +0 frames",
-                   "dropped chunks 0", "tiny preset, random weights"):
+                   "dropped chunks 0", f"model {d}"):
         assert figure in text, figure
-    d = json.loads(out.read_text())
-    assert d["drift_frames"] == 0 and d["dropped"] == 0 and len(d["intervals"]) == 3
+    r = json.loads(out.read_text())
+    assert r["drift_frames"] == 0 and r["dropped"] == 0 and len(r["intervals"]) == 3
+
+
+def test_soak_model_is_the_default_or_says_it_is_random():
+    from app.soak import soak_bundle
+    from midget.bundle import available
+
+    bundle, what = soak_bundle(None, "tiny")
+    if "default" in available():
+        assert what == "default" and bundle.name == "default"
+    else:
+        assert what == "tiny preset, random weights (no default model shipped)"
+        assert bundle.cfg.preset == "tiny"
