@@ -43,6 +43,7 @@ import numpy as np
 
 from midget import skeleton as sk
 from midget.data import bvh as B
+from midget.data.synth.corpus import progress_bar
 from midget.data import tempomap as TM
 from midget.data.synth import music
 from midget.data.synth.corpus import write_wav
@@ -302,7 +303,7 @@ def import_bvh_dir(src_dir, out_dir, name_map: str = "cmu", fps: float = 60.0, p
         raise MidgetError(f"--style: unknown music style {style!r}; available: {', '.join(music.STYLES)}")
     _prepare(out)
     trials = sorted({t for _, _, t in files})
-    bar = _progress(len(files) + len(trials), progress)
+    bar = progress_bar(len(files) + len(trials), progress, "import bvh", "step")
     try:
         rows, by_trial = _retarget_all(files, name_map, out, fps, bar)
         tempo = []
@@ -330,16 +331,3 @@ def import_bvh_dir(src_dir, out_dir, name_map: str = "cmu", fps: float = 60.0, p
     return {**manifest, "out": str(out), "seconds_taken": round(time.perf_counter() - t0, 2)}
 
 
-class _NoBar:
-    def update(self, n):
-        pass
-
-    def close(self):
-        pass
-
-
-def _progress(total: int, enabled: bool):
-    if not enabled:
-        return _NoBar()
-    from tqdm import tqdm
-    return tqdm(total=total, desc="import bvh", unit="step")

@@ -156,7 +156,7 @@ def generate_corpus(out_dir, count: int, seconds: float, seed: int, styles=None,
     for r in rows:
         by_track.setdefault(r["track"], []).append(r)
     jobs = [(out, int(seed), float(seconds), track, group) for track, group in by_track.items()]
-    bar = _progress(n_tracks, progress)
+    bar = progress_bar(n_tracks, progress)
     if workers > 1 and len(jobs) > 1:
         import multiprocessing as mp
         with mp.get_context("spawn").Pool(workers) as pool:
@@ -186,8 +186,9 @@ class _NoBar:
         pass
 
 
-def _progress(total: int, enabled: bool):
+def progress_bar(total: int, enabled: bool, desc: str = "synth tracks", unit: str = "track"):
+    """A tqdm bar, or an object with the same update/close that shows nothing."""
     if not enabled:
         return _NoBar()
     from tqdm import tqdm
-    return tqdm(total=total, desc="synth tracks", unit="track")
+    return tqdm(total=total, desc=desc, unit=unit)
