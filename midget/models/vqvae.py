@@ -82,7 +82,20 @@ class TemporalConv(nn.Conv1d):
                 prev = x.new_zeros(x.shape[0], x.shape[1], self.pad)
             x = torch.cat([prev, x], -1)  # (B, C, pad + n)
             cache[self] = x[..., x.shape[-1] - self.pad:]
+        if cache is not None and self.stride[0] == 1:
+            return self._tap_matmul(x)
         return self._conv_forward(x, self.weight, self.bias)
+
+    def _tap_matmul(self, x: torch.Tensor) -> torch.Tensor:
+        """The same convolution as one matrix product over the stacked taps: for the few
+        frames of a streaming step this is several times faster than Conv1d on CPU (no
+        per-call weight re-layout), and equal to it within float rounding."""
+        k, d = self.kernel_size[0], self.dilation[0]
+        n = x.shape[-1] - d * (k - 1)
+        xt = x.transpose(1, 2)  # (B, L, C)
+        taps = torch.stack([xt[:, j * d: j * d + n] for j in range(k)], 3)  # (B, n, C, k)
+        w = self.weight.reshape(self.weight.shape[0], -1)  # (C_out, C k), a view
+        return F.linear(taps.reshape(x.shape[0], n, -1), w, self.bias).transpose(1, 2)  # (B, C_out, n)
 
 
 class ResBlock(nn.Module):
