@@ -17,6 +17,7 @@ from app.audio_input import open_live_source
 from app.engine import Engine
 from app.hud import HudState, beat_flash
 from midget.bundle import available, load_bundle
+from midget.device import resolve_device
 from midget.errors import MidgetError
 
 TEMP_STEP = 0.1
@@ -40,6 +41,7 @@ class LiveOptions:
     osc: str | None = None
     style: object = None
     record: str | None = None      # record from the start; sessions go under this directory
+    device: object = "auto"        # where the models run (midget.device.resolve_device)
 
 
 RECORDINGS = "recordings"          # where `r` puts sessions when --record is not given
@@ -50,7 +52,8 @@ class LiveApp:
 
     def __init__(self, opts: LiveOptions, source=None):
         self.opts = opts
-        self.bundle = load_bundle(opts.bundle)
+        self.device = resolve_device(opts.device)
+        self.bundle = load_bundle(opts.bundle, device=self.device)
         self.source = source or open_live_source(opts.input, playback=opts.playback,
                                                  blocksize=opts.blocksize, latency=opts.latency)
         self.engine = Engine(self.bundle, self.source, dancers=opts.dancers, seed=opts.seed,
@@ -102,7 +105,7 @@ class LiveApp:
                 self.switch_bundle(nxt)
 
     def switch_bundle(self, name: str) -> None:
-        bundle = load_bundle(name)
+        bundle = load_bundle(name, device=self.device)
         with self._new_recording_around():  # a session has one model and one audio clock
             self.engine.stop()
             self.bundle = bundle

@@ -96,17 +96,17 @@ def rss_mb() -> float:
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3
 
 
-def soak_bundle(spec: str | None, preset: str = "small"):
+def soak_bundle(spec: str | None, preset: str = "small", device="cpu"):
     """(bundle, description): `spec` (a name or path), else the shipped default, else the
     preset with random weights (timing and memory do not depend on the weights)."""
     from midget.bundle import available, load_bundle
 
     if spec:
-        return load_bundle(spec), spec
+        return load_bundle(spec, device=device), spec
     if "default" in available():
-        return load_bundle("default"), "default"
+        return load_bundle("default", device=device), "default"
     from app.bench_live import random_bundle
-    return random_bundle(preset), f"{preset} preset, random weights (no default model shipped)"
+    return random_bundle(preset).to(device), f"{preset} preset, random weights (no default model shipped)"
 
 
 def synthetic_source(seed: int = 0, block: int = 512, style: str = "house", seconds: float = 30.0):
@@ -131,7 +131,7 @@ def _checkpoints(total_s: float, every_s: float, sr: int, block: int) -> list[in
 
 
 def run_soak(hours: float, accelerated: bool = True, bundle=None, preset: str = "small",
-             seed: int = 0, report_every_s: float = 600.0, block: int = 512, say=print) -> SoakReport:
+             device="cpu", seed: int = 0, report_every_s: float = 600.0, block: int = 512, say=print) -> SoakReport:
     """Run the engine for `hours` of simulated audio; `say` gets one line per interval.
 
     `bundle`: a Bundle, a name/path, or None (see `soak_bundle`).
@@ -142,7 +142,7 @@ def run_soak(hours: float, accelerated: bool = True, bundle=None, preset: str = 
     if isinstance(bundle, Bundle):
         model, what = bundle, bundle.name
     else:
-        model, what = soak_bundle(bundle, preset)
+        model, what = soak_bundle(bundle, preset, device)
     total_s = hours * 3600.0
     src = synthetic_source(seed, block)
     eng = Engine(model, src, seed=seed)

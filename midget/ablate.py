@@ -189,6 +189,9 @@ def run_ablation(preset_name: str, data: str, out, variants: list[str] | None = 
     lookaheads = sorted(set(lookaheads))
     if not lookaheads or any(la not in (0, 1) for la in lookaheads):
         raise MidgetError(f"--lookahead: expected 0, 1 or both, got {lookaheads}")
+    from midget.device import resolve_device
+
+    device = resolve_device(device).type
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     settings = {"preset": preset_name, "data": data, "split": split, "device": device,

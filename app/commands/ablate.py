@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from midget.config import PRESETS
+from midget.device import add_device_arg
 from midget.errors import MidgetError
 
 
@@ -33,7 +34,7 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of every run and of the synthetic corpus (default 0)")
     p.add_argument("--split", default="test", choices=("test", "val", "testval"),
                    help="sequences the variants are scored on (default: test)")
-    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    add_device_arg(p)
     p.add_argument("--cache", default=None, metavar="DIR",
                    help="cache for the synthetic corpus (default: $MIDGET_CACHE or ~/.cache/midget)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")

@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import json
 
+from midget.device import add_device_arg
+from midget.errors import MidgetError
+
 
 def _frontend(args) -> int:
     from midget.audio.bench import frontend_benchmark
@@ -48,25 +51,27 @@ def _render(args) -> int:
 def _gpt(args) -> int:
     from midget.models.bench import bench_gpt
 
-    bench_gpt(threads=args.threads)
+    bench_gpt(presets=args.presets, threads=args.threads, device=args.device, dancers=args.dancers)
     return 0
 
 
 def _live(args) -> int:
     from app.bench_live import bench_live, random_bundle
     from midget.bundle import available, load_bundle
+    from midget.device import describe
 
     import torch
     torch.set_num_threads(args.threads)
     if args.bundle:
-        bundle, what = load_bundle(args.bundle), args.bundle
+        bundle, what = load_bundle(args.bundle, device=args.device), args.bundle
     elif "default" in available():
-        bundle, what = load_bundle("default"), "default"
+        bundle, what = load_bundle("default", device=args.device), "default"
     else:
-        bundle, what = random_bundle("small"), "small preset, random weights"
+        bundle, what = random_bundle("small").to(args.device), "small preset, random weights"
     seconds = args.seconds
     print(f"live engine: {seconds:g} s of a synthetic song fed in real time (48 kHz, 256-sample blocks), "
-          f"model {what}, lookahead {bundle.cfg.gpt.lookahead_codes}, {args.threads} thread(s)")
+          f"model {what} on {describe(args.device)}, lookahead {bundle.cfg.gpt.lookahead_codes}, "
+          f"{args.threads} thread(s)")
     r = bench_live(bundle, seconds)
     if args.json:
         print(json.dumps(r))
@@ -101,13 +106,33 @@ def register(sub) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch threads for the gpt and live targets (default 1)")
     p.add_argument("--bundle", default=None, help="model for the live target (default: the shipped default, "
                    "else the small preset with random weights)")
+    p.add_argument("--presets", default="tiny,small,paper", metavar="LIST",
+                   help="presets for the gpt target (default tiny,small,paper)")
+    p.add_argument("--dancers", default="1", metavar="LIST",
+                   help="batches of dancers for the gpt target, e.g. 1,64 (default 1); the table says "
+                        "how many dancers a step serves within the budget")
+    add_device_arg(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
+    from midget.config import PRESETS
+    from midget.device import resolve_device
+
     if args.seconds <= 0:
-        from midget.errors import MidgetError
         raise MidgetError(f"--seconds must be positive, got {args.seconds}")
+    args.presets = [n.strip() for n in args.presets.split(",") if n.strip()]
+    unknown = [n for n in args.presets if n not in PRESETS]
+    if unknown or not args.presets:
+        raise MidgetError(f"--presets: unknown preset {unknown[0] if unknown else '(none)'!r}; "
+                          f"available: {', '.join(PRESETS)}")
+    try:
+        args.dancers = [int(n) for n in args.dancers.split(",") if n.strip()]
+    except ValueError:
+        raise MidgetError(f"--dancers: expected numbers like 1,64, got {args.dancers!r}") from None
+    if not args.dancers or any(not 1 <= n <= 4096 for n in args.dancers):
+        raise MidgetError(f"--dancers: each batch must be 1 to 4096, got {args.dancers}")
+    args.device = resolve_device(args.device)
     names = list(TARGETS) if args.target == "all" else [args.target]
     rc = 0
     for name in names:

@@ -63,7 +63,8 @@ def render_demo(out: Path, seconds: float, style: str, have_model: bool, reason:
     if have_model:
         from midget.bundle import load_bundle
         from midget.generate import generate
-        motion = generate(load_bundle("default"), audio, sr, seed=0)
+        from midget.device import resolve_device
+        motion = generate(load_bundle("default", device=resolve_device("auto")), audio, sr, seed=0)
         joints, what = motion.joints, "the default model's dance"
     else:
         what = "the built-in choreographer's dance (no default model is shipped yet)"

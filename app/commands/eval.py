@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from midget.device import add_device_arg
 from midget.errors import MidgetError
 from midget.metrics.kinetic import ENERGY_MODES
 from midget.metrics.sources import SPLIT_CHOICES
@@ -40,6 +41,7 @@ def register(sub) -> None:
     p.add_argument("--baselines", action="store_true",
                    help="with a model bundle and aistpp: data, add rows for random codes through the "
                         "bundle's decoder and nearest-music retrieval of a training dance")
+    add_device_arg(p)
     p.add_argument("--skip-beats", action="store_true",
                    help="do not look up music beats (BA and BC become n/a)")
     p.set_defaults(func=run)
@@ -55,7 +57,7 @@ def _is_bundle(path: Path) -> bool:
     return path.is_dir() and (path / "bundle.json").is_file()
 
 
-def generate_from_bundle(spec: str, real) -> dict:
+def generate_from_bundle(spec: str, real, device="cpu") -> dict:
     """Generate a dance for the song of every sequence of the evaluated split with the
     model bundle `spec` (a bundle directory or name), seed k for the k-th sequence;
     returns name -> joints (60 fps, y-up)."""
@@ -67,7 +69,7 @@ def generate_from_bundle(spec: str, real) -> dict:
             "no such directory of motions; as a bundle name, generating"
         raise MidgetError(f"{spec}: {what} needs midget.bundle and midget.generate ({exc})") from None
 
-    return dances_for_split(load_bundle(spec), real, _progress("generating"), label=spec)
+    return dances_for_split(load_bundle(spec, device=device), real, _progress("generating"), label=spec)
 
 
 def _generated(args, real) -> dict:
@@ -75,7 +77,7 @@ def _generated(args, real) -> dict:
 
     path = Path(args.generated)
     if _is_bundle(path) or not path.exists():
-        return generate_from_bundle(args.generated, real)
+        return generate_from_bundle(args.generated, real, args.device)
     if not path.is_dir():
         raise MidgetError(f"{path}: expected a directory of motion files or a model bundle")
     return load_motion_dir(path, args.up, args.fps)
@@ -94,14 +96,14 @@ def _plots(generated: dict, beats: dict, out_dir: Path) -> int:
     return len(generated)
 
 
-def baseline_rows(spec: str, real, generated: dict) -> dict:
+def baseline_rows(spec: str, real, generated: dict, device="cpu") -> dict:
     """label -> dances of the baselines (midget.metrics.baselines) for the evaluated songs."""
     from midget.bundle import load_bundle
     from midget.data.aistpp import AISTDataset
     from midget.metrics import baselines as B
     from midget.train.loop import default_cache_dir
 
-    bundle = load_bundle(spec)
+    bundle = load_bundle(spec, device=device)
     lengths = {n: len(j) for n, j in generated.items()}
     train_names = [n for n in AISTDataset(real.root).names("train") if n in real.reference]
     if not train_names:
@@ -117,6 +119,9 @@ def baseline_rows(spec: str, real, generated: dict) -> dict:
 def run(args) -> int:
     from midget.metrics.sources import generated_beats, evaluate_against, open_real
 
+    from midget.device import resolve_device
+
+    args.device = resolve_device(args.device)
     if args.fps is not None and args.fps <= 0:
         raise MidgetError(f"--fps must be positive, got {args.fps}")
     if args.baselines and not args.real.startswith("aistpp:"):
@@ -128,7 +133,7 @@ def run(args) -> int:
     report = evaluate_against(generated, real, energy=args.energy, with_beats=not args.skip_beats,
                               label=f"Generated ({Path(args.generated).name})")
     if args.baselines:
-        for label, dances in baseline_rows(args.generated, real, generated).items():
+        for label, dances in baseline_rows(args.generated, real, generated, args.device).items():
             extra = evaluate_against(dances, real, energy=args.energy, with_beats=not args.skip_beats,
                                      label=label)
             report.rows[label] = extra.rows[label]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from midget.device import add_device_arg
 from midget.errors import MidgetError
 
 
@@ -17,10 +18,11 @@ def add_generation_args(p) -> None:
     p.add_argument("--threads", type=int, default=1,
                    help="CPU threads for the model (default 1: a generation step is small, and the "
                         "other cores stay free for audio, drawing and encoding)")
+    add_device_arg(p)
 
 
 def check_generation_args(args) -> None:
-    """Validate the shared options and apply --threads."""
+    """Validate the shared options, apply --threads and resolve --device (a torch.device after)."""
     if args.seed < 0:
         raise MidgetError(f"--seed must be 0 or more, got {args.seed}")
     if args.temperature < 0:
@@ -32,7 +34,10 @@ def check_generation_args(args) -> None:
     if args.threads < 1:
         raise MidgetError(f"--threads must be at least 1, got {args.threads}")
     import torch
+
+    from midget.device import resolve_device
     torch.set_num_threads(args.threads)
+    args.device = resolve_device(args.device)
 
 
 def register(sub) -> None:
@@ -58,7 +63,7 @@ def run(args) -> int:
         raise MidgetError(f"{out}: unknown motion format {out.suffix or '(none)'!r}; use .npz, .bvh or .pkl")
     if not out.parent.is_dir():
         raise MidgetError(f"{out.parent}: output directory does not exist")
-    bundle = load_bundle(args.bundle)
+    bundle = load_bundle(args.bundle, device=args.device)
     motion = generate(bundle, args.song, seed=args.seed, temperature=args.temperature,
                       top_k=args.top_k, dancers=args.dancers)
     if args.dancers == 1 or out.suffix.lower() == ".npz":

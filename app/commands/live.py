@@ -77,7 +77,7 @@ def run(args) -> int:
                        top_k=args.top_k, dancers=args.dancers, playback=not args.no_playback,
                        blocksize=args.blocksize, latency=latency, fullscreen=args.fullscreen,
                        width=w, height=h, vmc=args.vmc, osc=args.osc, style=style_from_args(args),
-                       record=args.record)
+                       record=args.record, device=args.device)
     return LiveApp(opts).run()
 
 

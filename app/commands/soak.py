@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 from midget.config import PRESETS
+from midget.device import add_device_arg
 from midget.errors import MidgetError
 
 
@@ -26,6 +27,7 @@ def register(sub) -> None:
     p.add_argument("--report-every", type=float, default=10.0, metavar="MIN",
                    help="simulated minutes between report lines (default 10)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    add_device_arg(p)
     p.add_argument("--json", dest="json_out", default=None, metavar="OUT", help="also write the report as JSON")
     p.set_defaults(func=run)
 
@@ -46,7 +48,10 @@ def run(args) -> int:
     print(f"soak: {args.hours:g} h of a looped 30 s synthetic song at 48 kHz, "
           f"{'accelerated (virtual time)' if args.accelerated else 'real time'}, "
           f"{args.threads} thread(s)", flush=True)
-    r = run_soak(args.hours, accelerated=args.accelerated, bundle=args.bundle, preset=args.preset,
+    from midget.device import resolve_device
+
+    device = resolve_device(args.device)
+    r = run_soak(args.hours, accelerated=args.accelerated, bundle=args.bundle, preset=args.preset, device=device,
                  seed=args.seed, report_every_s=args.report_every * 60.0,
                  say=lambda line: print(line, flush=True))
     print(summary(r))

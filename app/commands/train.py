@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 
 from midget.config import PRESETS
+from midget.device import add_device_arg
 
 
 def _common(p: argparse.ArgumentParser, preset: bool = True) -> None:
@@ -21,7 +22,7 @@ def _common(p: argparse.ArgumentParser, preset: bool = True) -> None:
     p.add_argument("--steps", type=int, default=None, help="total optimiser steps (default: the preset's)")
     p.add_argument("--batch", type=int, default=None,
                    help="windows per step, over all processes (default: the preset's)")
-    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    add_device_arg(p)
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in RUN_DIR")
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the preset's)")
     p.add_argument("--cache", default=None, metavar="DIR",

@@ -12,6 +12,11 @@ same machine load:
 
 All models have random weights (latency does not depend on training); the window is
 filled before timing starts, so the numbers are the steady state of a long session.
+
+On CUDA (`device`) the models run on the GPU and every part is timed up to a
+`torch.cuda.synchronize`; the frontend stays on the CPU as in the live app. With
+`dancers` B > 1 one step serves B dancers of one song, as `DanceSession` does: the music
+is analysed once and the GPT and decoder run batched.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ import torch
 
 from midget.audio.features import MusicFrontend
 from midget.config import CODE_FRAMES, ModelConfig, preset
+from midget.device import describe, synchronize
 from midget.models.gpt import CrossCondGPT, count_parameters
 from midget.models.music import MusicExtractor
 from midget.models.vqvae import MotionVQVAE
@@ -47,23 +53,24 @@ class _Pipeline:
 class StepBench:
     """The models of one preset and the two ways of taking a step."""
 
-    def __init__(self, cfg: ModelConfig, seed: int = 0):
+    def __init__(self, cfg: ModelConfig, seed: int = 0, device: str | torch.device = "cpu"):
         torch.manual_seed(seed)
-        self.cfg = cfg
+        self.cfg, self.device = cfg, torch.device(device)
         self.in_dim = MusicFrontend(cfg.features).dim
-        self.vq = MotionVQVAE(cfg.vqvae).eval()
-        self.music = MusicExtractor(replace(cfg.music, in_dim=self.in_dim)).eval()
-        self.gpt = CrossCondGPT(cfg.gpt).eval()
+        self.vq = MotionVQVAE(cfg.vqvae).eval().to(self.device)
+        self.music = MusicExtractor(replace(cfg.music, in_dim=self.in_dim)).eval().to(self.device)
+        self.gpt = CrossCondGPT(cfg.gpt).eval().to(self.device)
         self.rng = np.random.default_rng(seed)
         self.hop = cfg.features.hop
 
-    def new_pipeline(self) -> _Pipeline:
-        g = self.gpt
+    def new_pipeline(self, dancers: int = 1) -> _Pipeline:
+        g, dev = self.gpt, self.device
         return _Pipeline(
             frontend=MusicFrontend(self.cfg.features),
-            music_state=self.music.init_state(1),
-            vq_state=self.vq.decoder_state(1),
-            up=torch.full((1,), g.start_up), down=torch.full((1,), g.start_down))
+            music_state=self.music.init_state(1, device=dev),
+            vq_state=self.vq.decoder_state(dancers),
+            up=torch.full((dancers,), g.start_up, device=dev),
+            down=torch.full((dancers,), g.start_down, device=dev))
 
     def audio_block(self) -> np.ndarray:
         """8 hops of noisy audio at the internal rate (content does not change the cost)."""
@@ -71,25 +78,31 @@ class StepBench:
 
     def features(self, p: _Pipeline, audio: np.ndarray) -> torch.Tensor:
         frames = p.frontend.push(audio, self.cfg.features.sample_rate)   # (8, D)
-        return torch.from_numpy(frames)[None]                            # (1, 8, D)
+        return torch.from_numpy(frames)[None].to(self.device)            # (1, 8, D)
 
     def step(self, p: _Pipeline, gpt_step, audio: np.ndarray) -> dict[str, float]:
         """One full step; returns the seconds spent in each part."""
+        dev = self.device
         t0 = time.perf_counter()
         feats = self.features(p, audio)
+        synchronize(dev)
         t1 = time.perf_counter()
         m = self.music.step(p.music_state, feats)                        # (1, music_dim)
+        m = m.expand(p.up.shape[0], -1)                                  # (B, music_dim): one song
+        synchronize(dev)
         t2 = time.perf_counter()
         logits_up, logits_down = gpt_step(m, p.up, p.down)
-        p.up, p.down = logits_up.argmax(-1), logits_down.argmax(-1)      # (1,) greedy, as the paper
+        p.up, p.down = logits_up.argmax(-1), logits_down.argmax(-1)      # (B,) greedy, as the paper
+        synchronize(dev)
         t3 = time.perf_counter()
-        self.vq.decode_step(p.vq_state, p.up, p.down)                    # (1, 8, 24, 3)
+        self.vq.decode_step(p.vq_state, p.up, p.down)                    # (B, 8, 24, 3)
+        synchronize(dev)
         t4 = time.perf_counter()
         return {"features": t1 - t0, "music": t2 - t1, "gpt": t3 - t2, "decode": t4 - t3,
                 "total": t4 - t0}
 
-    def cached(self):
-        cache = self.gpt.init_cache(1)
+    def cached(self, dancers: int = 1):
+        cache = self.gpt.init_cache(dancers)
         return lambda m, u, d: self.gpt.step(cache, m, u, d)
 
     def recompute(self):
@@ -111,17 +124,18 @@ def _pct(xs: list[float], q: float) -> float:
     return 1000.0 * float(np.percentile(np.asarray(xs), q))
 
 
-def bench_preset(name: str, steps: int = 200, recompute_steps: int = 40) -> dict:
+def bench_preset(name: str, steps: int = 200, recompute_steps: int = 40,
+                 device: str | torch.device = "cpu", dancers: int = 1) -> dict:
     """Time `steps` cached steps and `recompute_steps` recomputed ones, interleaved."""
-    b = StepBench(preset(name))
+    b = StepBench(preset(name), device=device)
     W = b.gpt.cfg.context
     with torch.inference_mode():
-        pc, pr = b.new_pipeline(), b.new_pipeline()
-        cached = b.cached()
+        pc, pr = b.new_pipeline(dancers), b.new_pipeline(dancers)
+        cached = b.cached(dancers)
         recompute, window = b.recompute()
         for _ in range(W + 5):                     # fill the ring: steady state from here on
             b.step(pc, cached, b.audio_block())
-        m = torch.zeros(1, b.gpt.cfg.music_dim)
+        m = torch.zeros(dancers, b.gpt.cfg.music_dim, device=b.device)
         for _ in range(W - 1):                     # a full window for the recompute path
             window.append((m, pc.up, pc.down))
         for _ in range(3):
@@ -136,7 +150,8 @@ def bench_preset(name: str, steps: int = 200, recompute_steps: int = 40) -> dict
                 for k, v in b.step(pr, recompute, audio).items():
                     times_r[k].append(v)
     row = {"preset": name, "gpt_params": count_parameters(b.gpt), "context": W,
-           "steps": steps, "recompute_steps": recompute_steps}
+           "steps": steps, "recompute_steps": recompute_steps, "dancers": dancers,
+           "device": describe(b.device)}
     for part in ("features", "music", "gpt", "decode"):
         row[f"{part}_p50"] = _pct(times_c[part], 50)
     for tag, times in (("cache", times_c), ("recompute", times_r)):
@@ -149,33 +164,40 @@ def bench_preset(name: str, steps: int = 200, recompute_steps: int = 40) -> dict
 
 
 def format_table(rows: list[dict], threads: int, load: tuple[float, float]) -> str:
+    device = rows[0]["device"] if rows else "cpu"
     head = (f"one step = features for 8 frames + music extractor + GPT step + decode; "
-            f"budget {BUDGET_MS:.1f} ms; torch threads {threads} on {os.cpu_count()} CPUs "
-            f"(1-min load {load[0]:.1f} before, {load[1]:.1f} after); times in ms")
-    cols = ["preset", "GPT params", "cache p50", "cache p99", "recompute p50", "recompute p99",
+            f"budget {BUDGET_MS:.1f} ms; models on {device}, torch threads {threads} on "
+            f"{os.cpu_count()} CPUs (1-min load {load[0]:.1f} before, {load[1]:.1f} after); times in ms")
+    cols = ["preset", "GPT params", "dancers", "cache p50", "cache p99", "recompute p50", "recompute p99",
             "speedup", "RTF p50", "RTF p99", "| feat", "music", "gpt", "decode"]
     lines = [head, "  ".join(f"{c:>13}" for c in cols)]
     for r in rows:
-        vals = [r["preset"], f"{r['gpt_params'] / 1e6:.2f}M", *(f"{r[k]:.2f}" for k in (
+        vals = [r["preset"], f"{r['gpt_params'] / 1e6:.2f}M", str(r["dancers"]), *(f"{r[k]:.2f}" for k in (
             "cache_p50", "cache_p99", "recompute_p50", "recompute_p99")),
             f"{r['speedup']:.1f}x", f"{r['rtf_p50']:.3f}", f"{r['rtf_p99']:.3f}",
             *(f"{r[f'{p}_p50']:.2f}" for p in ("features", "music", "gpt", "decode"))]
         lines.append("  ".join(f"{v:>13}" for v in vals))
     lines.append("speedup = recompute p50 / cache p50 (whole step); GPT alone: " + ", ".join(
-        f"{r['preset']} {r['gpt_speedup']:.1f}x" for r in rows))
+        f"{r['preset']} x{r['dancers']} {r['gpt_speedup']:.1f}x" for r in rows))
     lines.append("RTF = step time / budget (below 1 keeps up with the music); part columns are "
                  "cache-path p50")
+    for name in dict.fromkeys(r["preset"] for r in rows):
+        ok = [r["dancers"] for r in rows if r["preset"] == name and r["cache_p99"] <= BUDGET_MS]
+        lines.append(f"dancers in real time ({name}): " + (
+            f"{max(ok)} (the largest measured batch whose p99 step fits the budget)" if ok else
+            "none of the measured batches fits the budget at p99"))
     return "\n".join(lines)
 
 
 def bench_gpt(presets=("tiny", "small", "paper"), steps: int = 200, recompute_steps: int = 40,
-              threads: int = 2, file=None) -> list[dict]:
-    """Time one live step for each preset; prints a table and returns its rows."""
+              threads: int = 2, file=None, device: str | torch.device = "cpu",
+              dancers=(1,)) -> list[dict]:
+    """Time one live step for each preset and batch of dancers; prints a table and returns its rows."""
     file = file or sys.stdout
     before, load0 = torch.get_num_threads(), os.getloadavg()[0]
     torch.set_num_threads(threads)
     try:
-        rows = [bench_preset(name, steps, recompute_steps) for name in presets]
+        rows = [bench_preset(name, steps, recompute_steps, device, n) for name in presets for n in dancers]
     finally:
         torch.set_num_threads(before)
     print(format_table(rows, threads, (load0, os.getloadavg()[0])), file=file)

@@ -1,7 +1,7 @@
 """Pieces every training stage shares: runtime (device, AMP, DDP), data sources, RNG
 state, checkpoints, the JSONL metrics log and the progress bar.
 
-Runtime: ``--device cpu|cuda``; launched by ``torchrun`` (WORLD_SIZE > 1) the process
+Runtime: ``--device auto|cpu|cuda``; launched by ``torchrun`` (WORLD_SIZE > 1) the process
 joins a process group (NCCL on CUDA, gloo on CPU) and takes the GPU of its local rank.
 AMP is bfloat16 autocast on CUDA and off on CPU.
 
@@ -66,10 +66,9 @@ class Runtime:
 
 def setup_runtime(device: str = "cpu") -> Runtime:
     """The device (and process group, under torchrun) this process trains on."""
-    if device not in ("cpu", "cuda"):
-        raise MidgetError(f"--device: expected cpu or cuda, got {device!r}")
-    if device == "cuda" and not torch.cuda.is_available():
-        raise MidgetError("--device cuda: no CUDA GPU is available (use --device cpu)")
+    from midget.device import resolve_device
+
+    device = resolve_device(device).type  # auto -> cuda or cpu; under torchrun LOCAL_RANK picks the GPU
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     local = int(os.environ.get("LOCAL_RANK", "0"))
