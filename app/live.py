@@ -42,6 +42,7 @@ class LiveOptions:
     style: object = None
     record: str | None = None      # record from the start; sessions go under this directory
     device: object = "auto"        # where the models run (midget.device.resolve_device)
+    precision: str = "fp32"        # GPT arithmetic (Bundle.set_precision)
 
 
 RECORDINGS = "recordings"          # where `r` puts sessions when --record is not given
@@ -53,7 +54,7 @@ class LiveApp:
     def __init__(self, opts: LiveOptions, source=None):
         self.opts = opts
         self.device = resolve_device(opts.device)
-        self.bundle = load_bundle(opts.bundle, device=self.device)
+        self.bundle = load_bundle(opts.bundle, device=self.device, precision=opts.precision)
         self.source = source or open_live_source(opts.input, playback=opts.playback,
                                                  blocksize=opts.blocksize, latency=opts.latency)
         self.engine = Engine(self.bundle, self.source, dancers=opts.dancers, seed=opts.seed,
@@ -105,7 +106,7 @@ class LiveApp:
                 self.switch_bundle(nxt)
 
     def switch_bundle(self, name: str) -> None:
-        bundle = load_bundle(name, device=self.device)
+        bundle = load_bundle(name, device=self.device, precision=self.opts.precision)
         with self._new_recording_around():  # a session has one model and one audio clock
             self.engine.stop()
             self.bundle = bundle

@@ -38,6 +38,9 @@ PARTS = ("vqvae", "music", "gpt")
 MAX_HEADER = 100_000_000            # safetensors' own limit on the JSON header (bytes)
 # First bytes of pickles: PROTO (protocol 2+), or the opcodes protocols 0/1 start with.
 PICKLE_FIRST_BYTES = (b"\x80", b"(", b"c", b"]", b"}", b"l", b"d", b"N", b"I")
+# Inference precision of the GPT (the music extractor and the decoder stay float32: they
+# are small, and the joints keep full precision). fp16 only on CUDA.
+PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
 
 
 @dataclass
@@ -65,6 +68,21 @@ class Bundle:
         for m in (self.vqvae, self.music, self.gpt):
             m.to(device)
         self.stats = {k: v.to(device) for k, v in self.stats.items()}
+        return self
+
+    @property
+    def precision(self) -> str:
+        dtype = next(self.gpt.parameters()).dtype
+        return next(k for k, v in PRECISIONS.items() if v == dtype)
+
+    def set_precision(self, precision: str) -> "Bundle":
+        """Run the GPT in fp32, bf16 or fp16 (CUDA only); `DanceSession` follows it."""
+        if precision not in PRECISIONS:
+            raise MidgetError(f"--precision: expected {', '.join(PRECISIONS)}, got {precision!r}")
+        device = next(self.gpt.parameters()).device
+        if precision == "fp16" and device.type != "cuda":
+            raise MidgetError("--precision fp16 needs a CUDA device (use bf16 on the CPU)")
+        self.gpt.to(PRECISIONS[precision])
         return self
 
 
@@ -184,8 +202,10 @@ def _check_safetensors(path: Path) -> None:
                           f"describes {8 + n + end})")
 
 
-def load_bundle(name_or_path="default", device: str | torch.device = "cpu", verify: bool = True) -> Bundle:
-    """Load a bundle by shipped name or directory path; checksum verified, strict weights."""
+def load_bundle(name_or_path="default", device: str | torch.device = "cpu", verify: bool = True,
+                precision: str = "fp32") -> Bundle:
+    """Load a bundle by shipped name or directory path; checksum verified, strict weights;
+    the GPT in `precision` (see `Bundle.set_precision`)."""
     d = resolve(name_or_path)
     try:
         meta = json.loads((d / CONFIG_FILE).read_text())
@@ -223,7 +243,8 @@ def load_bundle(name_or_path="default", device: str | torch.device = "cpu", veri
         load_state_strict(model, sd, f"{where}: {part}")
     stats = {k[6:]: v for k, v in tensors.items() if k.startswith("stats.")}
     _check_tensors(wpath, tensors, stats, cfg)
-    return Bundle(cfg, vqvae, music, gpt, stats, meta.get("info", {}), d).to(device).eval()
+    bundle = Bundle(cfg, vqvae, music, gpt, stats, meta.get("info", {}), d).to(device).eval()
+    return bundle.set_precision(precision)
 
 
 def _check_tensors(wpath: Path, tensors: dict, stats: dict, cfg: ModelConfig) -> None:

@@ -84,6 +84,7 @@ class DanceSession:
         self.lookahead = bundle.cfg.gpt.lookahead_codes
         self.continuous = not bundle.cfg.ablation.vqvae   # the GPT regresses pose chunks
         self.device = next(bundle.gpt.parameters()).device
+        self.dtype = next(bundle.gpt.parameters()).dtype      # the GPT's precision (Bundle.set_precision)
         self.frontend = MusicFrontend(bundle.cfg.features)
         self.feat_mean = bundle.stats["feat_mean"].to(self.device, torch.float32)
         self.feat_std = bundle.stats["feat_std"].to(self.device, torch.float32)
@@ -155,9 +156,17 @@ class DanceSession:
         return codes.cpu().numpy()
 
     def _gpt_step(self, token: torch.Tensor) -> PoseChunk:
-        logits_up, logits_down = self.bundle.gpt.step(self.cache, token.expand(self.n, -1),
-                                                      self.prev_up, self.prev_down)
-        return self._emit(self._sample(logits_up), self._sample(logits_down))
+        logits_up, logits_down = self.bundle.gpt.step(self.cache, self._cast(token.expand(self.n, -1)),
+                                                      self._cast(self.prev_up), self._cast(self.prev_down))
+        return self._emit(self._sample(self._float(logits_up)), self._sample(self._float(logits_down)))
+
+    def _cast(self, x: torch.Tensor | None) -> torch.Tensor | None:
+        """Float inputs (music tokens, regressed pose chunks) in the GPT's precision; codes as they are."""
+        return x.to(self.dtype) if x is not None and x.is_floating_point() else x
+
+    @staticmethod
+    def _float(x: torch.Tensor | None) -> torch.Tensor | None:
+        return None if x is None else x.float()
 
     @torch.inference_mode()
     def _frames(self, feats: np.ndarray, catch_up: bool) -> list[PoseChunk]:

@@ -55,6 +55,35 @@ def _gpt(args) -> int:
     return 0
 
 
+def _precision(args) -> int:
+    from midget.bundle import available, load_bundle
+    from midget.data.synthetic import render_song
+    from midget.device import describe
+    from midget.precision import code_agreement
+
+    import torch
+    torch.set_num_threads(args.threads)
+    spec = args.bundle or ("default" if "default" in available() else None)
+    if spec is None:
+        print("precision: skipped (no model bundle: give --bundle; random weights say nothing here)")
+        return 0
+    audio, sr = render_song("house", 30.0, seed=0)
+    ref = load_bundle(spec, device=args.device)
+    lows = ["bf16"] + (["fp16"] if args.device.type == "cuda" else [])
+    print(f"GPT precision on {describe(args.device)}: greedy codes against fp32, bundle {spec}, "
+          f"30 s synthetic house song (seed 0)")
+    for precision in lows:
+        r = code_agreement(ref, load_bundle(spec, device=args.device, precision=precision), audio, sr)
+        if args.json:
+            print(json.dumps({"precision": precision, **r}))
+            continue
+        free = "identical" if r["free_identical"] else f"parts at chunk {r['free_first_difference']}"
+        print(f"  {precision}: same history -> same code in {r['agree_up']:.1%} (upper) / "
+              f"{r['agree_down']:.1%} (lower) of {r['steps']} steps; free-running dance {free} of "
+              f"{r['chunks']}; session time {r['session_s']['other']:.2f} s vs fp32 {r['session_s']['ref']:.2f} s")
+    return 0
+
+
 def _live(args) -> int:
     from app.bench_live import bench_live, random_bundle
     from midget.bundle import available, load_bundle
@@ -91,6 +120,8 @@ TARGETS = {
     "gpt": ("one generation step (features + extractor + GPT + decode), cache vs recompute, "
             "tiny/small/paper with random weights", _gpt),
     "live": ("the live engine in real time on a file source: latency, step time, load", _live),
+    "precision": ("bf16 (and fp16 on CUDA) GPT steps: agreement of greedy codes with fp32 on a "
+                  "reference song", _precision),
     "render": ("preview frames per second at 1280x720, 1 and 4 dancers, headless", _render),
 }
 
@@ -104,8 +135,9 @@ def register(sub) -> None:
     p.add_argument("--seconds", type=float, default=60.0, help="audio length for the frontend target")
     p.add_argument("--json", action="store_true", help="print raw results as JSON lines")
     p.add_argument("--threads", type=int, default=1, help="torch threads for the gpt and live targets (default 1)")
-    p.add_argument("--bundle", default=None, help="model for the live target (default: the shipped default, "
-                   "else the small preset with random weights)")
+    p.add_argument("--bundle", default=None,
+                   help="model for the live and precision targets (default: the shipped default, "
+                        "else the small preset with random weights)")
     p.add_argument("--presets", default="tiny,small,paper", metavar="LIST",
                    help="presets for the gpt target (default tiny,small,paper)")
     p.add_argument("--dancers", default="1", metavar="LIST",

@@ -19,6 +19,9 @@ def add_generation_args(p) -> None:
                    help="CPU threads for the model (default 1: a generation step is small, and the "
                         "other cores stay free for audio, drawing and encoding)")
     add_device_arg(p)
+    p.add_argument("--precision", choices=("fp32", "bf16", "fp16"), default="fp32",
+                   help="GPT arithmetic (default fp32; bf16 halves its memory traffic, fp16 needs "
+                        "CUDA; `midget bench precision` measures how often the codes change)")
 
 
 def check_generation_args(args) -> None:
@@ -63,7 +66,7 @@ def run(args) -> int:
         raise MidgetError(f"{out}: unknown motion format {out.suffix or '(none)'!r}; use .npz, .bvh or .pkl")
     if not out.parent.is_dir():
         raise MidgetError(f"{out.parent}: output directory does not exist")
-    bundle = load_bundle(args.bundle, device=args.device)
+    bundle = load_bundle(args.bundle, device=args.device, precision=args.precision)
     motion = generate(bundle, args.song, seed=args.seed, temperature=args.temperature,
                       top_k=args.top_k, dancers=args.dancers)
     if args.dancers == 1 or out.suffix.lower() == ".npz":

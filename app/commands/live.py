@@ -77,7 +77,8 @@ def run(args) -> int:
                        top_k=args.top_k, dancers=args.dancers, playback=not args.no_playback,
                        blocksize=args.blocksize, latency=latency, fullscreen=args.fullscreen,
                        width=w, height=h, vmc=args.vmc, osc=args.osc, style=style_from_args(args),
-                       record=args.record, device=args.device)
+                       record=args.record, device=args.device,
+                       precision=args.precision)
     return LiveApp(opts).run()
 
 

@@ -44,7 +44,7 @@ def run(args) -> int:
 
     check_generation_args(args)
     size = parse_size(args.size)
-    bundle = load_bundle(args.bundle, device=args.device)
+    bundle = load_bundle(args.bundle, device=args.device, precision=args.precision)
     source = open_source(args.song, playback=False, blocksize=512)
     engine = Engine(bundle, source, dancers=args.dancers, seed=args.seed,
                     temperature=args.temperature, top_k=args.top_k)

@@ -55,7 +55,7 @@ def run(args) -> int:
     if not 0 < args.fps <= 240:
         raise MidgetError(f"--fps must be in (0, 240], got {args.fps}")
     bvh, npz = _check_extra(args.bvh, ".bvh"), _check_extra(args.npz, ".npz")
-    bundle = load_bundle(args.bundle, device=args.device)
+    bundle = load_bundle(args.bundle, device=args.device, precision=args.precision)
     t0 = time.perf_counter()
     motion = generate(bundle, args.song, seed=args.seed, temperature=args.temperature,
                       top_k=args.top_k, dancers=args.dancers)
