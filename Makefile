@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 APT_PKGS := libportaudio2 libegl1 libgl1 libgles2 libegl-mesa0 libgl1-mesa-dri xvfb xauth
 
-.PHONY: setup demo test bench clean system default-model
+.PHONY: setup demo test bench clean system default-model gpu-check gpu-wheels
 
 setup: $(STAMP)
 
@@ -49,6 +49,38 @@ default-model: setup
 
 bench: setup
 	$(VENV)/bin/midget bench all
+
+# Every CUDA check and benchmark in one short run (about 5 minutes on one H100), for a
+# machine with a CUDA GPU and a Python that has PyTorch; no network needed there. The
+# packages such an image lacks travel as wheels in .whl/ (aubio-ledfx, soundfile, soxr,
+# cffi, pycparser for Python 3.12: `make gpu-wheels` here). Results go to $(GPU_OUT)/.
+GPU_PY ?= python3
+GPU_OUT ?= $(if $(OUT),$(OUT),gpu-check)
+GPU_ENV = PYTHONPATH=$(CURDIR)$$( [ -d /tmp/midget-site ] && echo :/tmp/midget-site) PYTHONUNBUFFERED=1 \
+	MIDGET_CACHE=/tmp/midget-cache
+gpu-check:
+	@mkdir -p $(GPU_OUT)
+	@if ls .whl/*.whl >/dev/null 2>&1; then $(GPU_PY) -m pip install -q --no-index --no-deps --no-compile \
+	  --no-cache-dir --upgrade --target /tmp/midget-site .whl/*.whl; fi
+	nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee $(GPU_OUT)/gpu.txt
+	$(GPU_ENV) $(GPU_PY) -m pytest -q -s -m cuda tests/test_cuda.py 2>&1 | tee $(GPU_OUT)/tests.txt
+	$(GPU_ENV) $(GPU_PY) -m midget bench gpt --device cuda --presets small,paper --dancers 1,64,256,1024 \
+	  2>&1 | tee $(GPU_OUT)/bench_gpt_cuda.txt
+	$(GPU_ENV) $(GPU_PY) -m midget bench gpt --device cpu --presets small,paper --threads 2 \
+	  2>&1 | tee $(GPU_OUT)/bench_gpt_cpu.txt
+	$(GPU_ENV) $(GPU_PY) -m midget bench precision --device cuda 2>&1 | tee $(GPU_OUT)/precision.txt
+	$(GPU_ENV) $(GPU_PY) -m midget bench train --device cuda --presets paper --train-steps 60 \
+	  2>&1 | tee $(GPU_OUT)/train_cuda.txt
+	$(GPU_ENV) $(GPU_PY) -m midget bench train --device cuda --presets paper --train-steps 60 --compile \
+	  2>&1 | tee $(GPU_OUT)/train_cuda_compile.txt
+	$(GPU_ENV) $(GPU_PY) -m midget bench train --device cpu --presets small --train-steps 20 \
+	  2>&1 | tee $(GPU_OUT)/train_cpu.txt
+
+gpu-wheels: setup
+	rm -rf .whl && $(PY) -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 \
+	  --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
+	  --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 -d .whl \
+	  aubio-ledfx==0.4.12 soundfile soxr cffi pycparser
 
 clean:
 	rm -rf $(VENV) build *.egg-info

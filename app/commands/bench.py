@@ -84,6 +84,27 @@ def _precision(args) -> int:
     return 0
 
 
+def _train(args) -> int:
+    from midget.device import describe
+    from midget.train.bench import DATA, training_throughput
+
+    presets = [n for n in args.presets if n != "tiny"] or args.presets
+    print(f"training throughput on {describe(args.device)}: {args.train_steps} steps a stage through "
+          f"the training loop on {DATA}; windows a second (median of the log intervals after the "
+          f"first){', torch.compile' if args.compile else ''}")
+    for name in presets:
+        r = training_throughput(name, args.device, args.train_steps, args.compile)
+        if args.json:
+            print(json.dumps(r))
+            continue
+        for stage in ("vqvae", "gpt"):
+            s = r[stage]
+            print(f"  {name} {stage}: {s['samples_per_s']:.1f} windows/s (batch {s['batch']} x "
+                  f"{s['window']} frames; first interval {s['first_interval_samples_per_s']:.1f}); "
+                  f"stage wall {s['wall_s']:.0f} s")
+    return 0
+
+
 def _live(args) -> int:
     from app.bench_live import bench_live, random_bundle
     from midget.bundle import available, load_bundle
@@ -120,6 +141,8 @@ TARGETS = {
     "gpt": ("one generation step (features + extractor + GPT + decode), cache vs recompute, "
             "tiny/small/paper with random weights", _gpt),
     "live": ("the live engine in real time on a file source: latency, step time, load", _live),
+    "train": ("training throughput (windows/s) of both stages through the training loops "
+              "(--presets, --train-steps, --compile)", _train),
     "precision": ("bf16 (and fp16 on CUDA) GPT steps: agreement of greedy codes with fp32 on a "
                   "reference song", _precision),
     "render": ("preview frames per second at 1280x720, 1 and 4 dancers, headless", _render),
@@ -130,7 +153,7 @@ def register(sub) -> None:
     p = sub.add_parser(
         "bench", help="run performance benchmarks and print the numbers",
         description="Benchmarks: " + "; ".join(f"{k}: {v[0]}" for k, v in TARGETS.items()) +
-        "; all: every target.")
+        "; all: every target but train.")
     p.add_argument("target", choices=[*TARGETS, "all"], help="what to measure")
     p.add_argument("--seconds", type=float, default=60.0, help="audio length for the frontend target")
     p.add_argument("--json", action="store_true", help="print raw results as JSON lines")
@@ -143,6 +166,9 @@ def register(sub) -> None:
     p.add_argument("--dancers", default="1", metavar="LIST",
                    help="batches of dancers for the gpt target, e.g. 1,64 (default 1); the table says "
                         "how many dancers a step serves within the budget")
+    p.add_argument("--train-steps", type=int, default=40,
+                   help="optimiser steps a stage for the train target (default 40)")
+    p.add_argument("--compile", action="store_true", help="train target: torch.compile the training step")
     add_device_arg(p)
     p.set_defaults(func=run)
 
@@ -164,8 +190,10 @@ def run(args) -> int:
         raise MidgetError(f"--dancers: expected numbers like 1,64, got {args.dancers!r}") from None
     if not args.dancers or any(not 1 <= n <= 4096 for n in args.dancers):
         raise MidgetError(f"--dancers: each batch must be 1 to 4096, got {args.dancers}")
+    if args.train_steps < 20:
+        raise MidgetError(f"--train-steps must be at least 20 (two log intervals), got {args.train_steps}")
     args.device = resolve_device(args.device)
-    names = list(TARGETS) if args.target == "all" else [args.target]
+    names = [n for n in TARGETS if n != "train"] if args.target == "all" else [args.target]
     rc = 0
     for name in names:
         rc = max(rc, int(TARGETS[name][1](args) or 0))

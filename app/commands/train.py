@@ -28,6 +28,9 @@ def _common(p: argparse.ArgumentParser, preset: bool = True) -> None:
     p.add_argument("--cache", default=None, metavar="DIR",
                    help="cache for the synthetic corpus (default: $MIDGET_CACHE or ~/.cache/midget)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--compile", action="store_true",
+                   help="torch.compile the training step (worth it on a GPU for long runs; the first "
+                        "steps are slow while it compiles)")
 
 
 def register(sub) -> None:
@@ -91,7 +94,8 @@ def run_vqvae(args) -> int:
     _check(args)
     result = train_vqvae(args.preset, args.data, args.out, steps=args.steps, batch=args.batch,
                          device=args.device, resume=args.resume, cache_dir=args.cache,
-                         augment=not args.no_augment, seed=args.seed, progress=not args.no_progress)
+                         augment=not args.no_augment, seed=args.seed, progress=not args.no_progress,
+                         compile_model=args.compile)
     if "mpjpe_mm" in result:
         print(f"step {result['step']}: val MPJPE {result['mpjpe_mm']:.1f} mm "
               f"(world {result['mpjpe_world_mm']:.1f} mm); model {result['weights']}")
@@ -105,7 +109,7 @@ def run_gpt(args) -> int:
     r = train_gpt(args.vqvae, args.data, args.out, lookahead=args.lookahead, steps=args.steps,
                   batch=args.batch, device=args.device, resume=args.resume, cache_dir=args.cache,
                   seed=args.seed, beat_weight=args.beat_weight, code_noise=args.code_noise,
-                  progress=not args.no_progress)
+                  progress=not args.no_progress, compile_model=args.compile)
     ba = f", BA {r['ba']:.3f}" if "ba" in r else ""
     print(f"step {r['step']}: val CE {r.get('ce_up', float('nan')):.3f}/{r.get('ce_down', float('nan')):.3f}{ba}; "
           f"bundle {r['bundle']}")
@@ -125,13 +129,13 @@ def run_all(args) -> int:
         r = train_vqvae(args.preset, args.data, vq_dir, steps=args.vqvae_steps, batch=args.batch,
                         device=args.device, resume=args.resume and (vq_dir / "checkpoints").is_dir(),
                         cache_dir=args.cache, augment=not args.no_augment, seed=args.seed,
-                        progress=not args.no_progress)
+                        progress=not args.no_progress, compile_model=args.compile)
         print(f"stage 1: val MPJPE {r.get('mpjpe_mm', float('nan')):.1f} mm")
     gpt_dir = out / "gpt"
     r = train_gpt(vq_dir, args.data, gpt_dir, lookahead=args.lookahead, steps=args.steps, batch=args.batch,
                   device=args.device, resume=args.resume and (gpt_dir / "checkpoints").is_dir(),
                   cache_dir=args.cache, seed=args.seed, beat_weight=args.beat_weight,
-                  code_noise=args.code_noise, progress=not args.no_progress)
+                  code_noise=args.code_noise, progress=not args.no_progress, compile_model=args.compile)
     ba = f", BA {r['ba']:.3f}" if "ba" in r else ""
     print(f"stage 2: val CE {r.get('ce_up', float('nan')):.3f}/{r.get('ce_down', float('nan')):.3f}{ba}; "
           f"bundle {r['bundle']}")

@@ -82,6 +82,13 @@ class PairedWindows:
         allf = torch.cat(self.feats).double()
         return allf.mean(0).float(), allf.std(0, unbiased=False).clamp_min(W.STD_FLOOR).float()
 
+    def to(self, device) -> "PairedWindows":
+        """Keep motion, features and beat targets on `device` (see MotionWindows.to)."""
+        self.motion.to(device)
+        self.feats = [f.to(device) for f in self.feats]
+        self.beats = [b.to(device) for b in self.beats]
+        return self
+
     def _get(self, ks) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         raws, feats, beats = [], [], []
         for k in ks:

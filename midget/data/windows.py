@@ -124,8 +124,8 @@ def rotate_raw(raw: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
 def augment(raw: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
     """Random mirror (p = 0.5) and a uniform rotation about the vertical axis, per window."""
     b = raw.shape[0]
-    flip = torch.rand(b, generator=generator) < 0.5  # (B,)
-    angle = torch.rand(b, generator=generator, dtype=raw.dtype) * (2 * math.pi)  # (B,)
+    flip = (torch.rand(b, generator=generator) < 0.5).to(raw.device)  # (B,)
+    angle = (torch.rand(b, generator=generator, dtype=raw.dtype) * (2 * math.pi)).to(raw.device)  # (B,)
     raw = torch.where(flip[:, None, None, None], mirror_raw(raw), raw)
     return rotate_raw(raw, angle)
 
@@ -191,6 +191,12 @@ class MotionWindows:
 
     def stats(self) -> Normalisation:
         return feature_stats(self.raws)
+
+    def to(self, device) -> "MotionWindows":
+        """Keep the sequences on `device` (a GPU: batches are cut and augmented there, so
+        no host work or copy stands between two training steps)."""
+        self.raws = [r.to(device) for r in self.raws]
+        return self
 
     def raw_window(self, k: int) -> torch.Tensor:
         i, s = self.index[k]

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -153,7 +152,8 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
           batch: int | None = None, device: str = "cpu", resume: bool = False, cache_dir=None,
           augment: bool = True, seed: int | None = None, beat_weight: float | None = None,
           code_noise: float | None = None, single_step: bool | None = None,
-          ablation: AblationConfig | None = None, preset_name: str | None = None) -> Run:
+          ablation: AblationConfig | None = None, preset_name: str | None = None,
+          compile_model: bool = False) -> Run:
     from midget.config import preset
 
     rt = L.setup_runtime(device)
@@ -192,6 +192,7 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
     model.feat_mean.copy_(mean)
     model.feat_std.copy_(std)
     model.to(rt.device)
+    train.to(rt.device)  # on a GPU the batches are cut there (no host work between steps)
     optimizer = torch.optim.Adam(model.parameters(), lr=tc.lr, betas=tc.betas)
     generator = torch.Generator().manual_seed(tc.seed * 1000 + rt.rank)
     torch.manual_seed(tc.seed * 1000 + rt.rank + 1)
@@ -201,6 +202,7 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
     if rt.distributed:
         run.step_model = DistributedDataParallel(
             model, device_ids=[rt.local_rank] if rt.device.type == "cuda" else None)
+    run.step_model = L.maybe_compile(run.step_model, compile_model)
     return run
 
 
@@ -372,7 +374,7 @@ def loop(run: Run, progress: bool = True, log_every: int = 10) -> dict:
     bar = L.progress_bar(tc.steps, run.step, progress and rt.is_main,
                          f"gpt {run.cfg.preset} lookahead {run.cfg.gpt.lookahead_codes}")
     last_val: dict = {}
-    t0, s0 = time.perf_counter(), run.step
+    rate = L.StepRate(run.step, tc.batch)
     run.model.train()
     while run.step < tc.steps:
         terms = train_step(run)
@@ -380,8 +382,7 @@ def loop(run: Run, progress: bool = True, log_every: int = 10) -> dict:
         bar.update(1)
         bar.set_postfix(**_postfix(terms), refresh=False)
         if run.step % log_every == 0 or run.step == tc.steps:
-            rate = (run.step - s0) / max(time.perf_counter() - t0, 1e-9)
-            logger.log(step=run.step, split="train", **terms, steps_per_s=rate)
+            logger.log(step=run.step, split="train", **terms, **rate.read(run.step))
         if run.step % tc.val_every == 0 or run.step == tc.steps:
             if rt.is_main:
                 last_val = validate(run)
@@ -389,8 +390,10 @@ def loop(run: Run, progress: bool = True, log_every: int = 10) -> dict:
                 ba = f", BA {last_val['ba']:.3f}" if "ba" in last_val else ""
                 bar.write(f"step {run.step}: val {summary(last_val)}{ba}")
             rt.barrier()
+            rate.pause(run.step)
         if run.step % tc.ckpt_every == 0 or run.step == tc.steps:
             L.save_run(run)
+            rate.pause(run.step)
     bar.close()
     return last_val
 
@@ -414,7 +417,8 @@ def train_gpt(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None =
               batch: int | None = None, device: str = "cpu", resume: bool = False, cache_dir=None,
               augment: bool = True, seed: int | None = None, beat_weight: float | None = None,
               code_noise: float | None = None, progress: bool = True, single_step: bool | None = None,
-              ablation: AblationConfig | None = None, preset_name: str | None = None) -> dict:
+              ablation: AblationConfig | None = None, preset_name: str | None = None,
+              compile_model: bool = False) -> dict:
     """Train (or resume) stage 2; returns the last validation metrics and the bundle path.
 
     `ablation` sets the model-structure switches (default: those of the VQ-VAE run); with
@@ -422,7 +426,7 @@ def train_gpt(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None =
     `single_step` trains on each window's last code only.
     """
     run = build(vqvae_run, data, out, lookahead, steps, batch, device, resume, cache_dir, augment,
-                seed, beat_weight, code_noise, single_step, ablation, preset_name)
+                seed, beat_weight, code_noise, single_step, ablation, preset_name, compile_model)
     try:
         metrics = loop(run, progress)
         bundle = export(run, metrics)

@@ -359,6 +359,39 @@ class JsonlLogger:
             f.write(json.dumps({"time": round(time.time(), 3), **clean}) + "\n")
 
 
+def maybe_compile(model: torch.nn.Module, enabled: bool) -> torch.nn.Module:
+    """`torch.compile` the training step's model (``--compile``); the uncompiled module
+    stays the one that is validated, checkpointed and exported (same parameters)."""
+    if not enabled:
+        return model
+    try:
+        return torch.compile(model)
+    except RuntimeError as exc:  # e.g. an interpreter torch.compile does not support
+        raise MidgetError(f"--compile: torch.compile is not available here ({exc})") from None
+
+
+class StepRate:
+    """Training speed for the log: ``steps_per_s`` since the loop started (validation and
+    checkpoints included: the rate a run finishes at) and ``samples_per_s`` of the
+    optimiser steps alone (windows over all processes, since the last log line, with
+    validation and checkpoint time left out: the throughput of the training step)."""
+
+    def __init__(self, step: int, batch: int):
+        self.batch, self.s0, self.t0 = batch, step, time.perf_counter()
+        self.s_mark, self.t_mark = step, self.t0
+
+    def read(self, step: int) -> dict:
+        now = time.perf_counter()
+        out = {"steps_per_s": (step - self.s0) / max(now - self.t0, 1e-9),
+               "samples_per_s": self.batch * (step - self.s_mark) / max(now - self.t_mark, 1e-9)}
+        self.s_mark, self.t_mark = step, now
+        return out
+
+    def pause(self, step: int) -> None:
+        """Time since the last read that was not training (validation, a checkpoint)."""
+        self.s_mark, self.t_mark = step, time.perf_counter()
+
+
 def progress_bar(total: int, initial: int, enabled: bool, desc: str):
     from tqdm import tqdm
 

@@ -16,7 +16,6 @@ trajectory integrated from the window's true start.
 from __future__ import annotations
 
 import json
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -52,7 +51,7 @@ class Run:
 
 def build(preset_name: str, data: str, out, steps: int | None = None, batch: int | None = None,
           device: str = "cpu", resume: bool = False, cache_dir=None, augment: bool = True,
-          seed: int | None = None, ablation: AblationConfig | None = None) -> Run:
+          seed: int | None = None, ablation: AblationConfig | None = None, compile_model: bool = False) -> Run:
     cfg = preset(preset_name)
     tc = L.dataclass_replace(cfg.vqvae_train, steps=steps, batch=batch, seed=seed)
     cfg = L.dataclass_replace(cfg, vqvae_train=tc, ablation=ablation)
@@ -70,6 +69,7 @@ def build(preset_name: str, data: str, out, steps: int | None = None, batch: int
     torch.manual_seed(tc.seed)  # same initial weights on every rank
     model = build_vqvae(cfg)
     model.set_normalisation(train.stats())
+    train.to(rt.device)  # on a GPU the batches are cut there (no host work between steps)
     model.to(rt.device)
     optimizer = torch.optim.Adam(model.parameters(), lr=tc.lr, betas=tc.betas)
     generator = torch.Generator().manual_seed(tc.seed * 1000 + rt.rank)
@@ -81,6 +81,7 @@ def build(preset_name: str, data: str, out, steps: int | None = None, batch: int
         run.step_model = DistributedDataParallel(
             model, device_ids=[rt.local_rank] if rt.device.type == "cuda" else None,
             broadcast_buffers=False)  # the codebook keeps itself in sync (quantizer.py)
+    run.step_model = L.maybe_compile(run.step_model, compile_model)
     return run
 
 
@@ -146,7 +147,7 @@ def loop(run: Run, progress: bool = True, log_every: int = 10) -> dict:
     logger = L.JsonlLogger(run.out / "metrics.jsonl", enabled=rt.is_main)
     bar = L.progress_bar(tc.steps, run.step, progress and rt.is_main, f"vqvae {run.cfg.preset}")
     last_val: dict = {}
-    t0, s0 = time.perf_counter(), run.step
+    rate = L.StepRate(run.step, tc.batch)
     run.model.train()
     while run.step < tc.steps:
         terms = train_step(run)
@@ -156,12 +157,11 @@ def loop(run: Run, progress: bool = True, log_every: int = 10) -> dict:
         bar.update(1)
         bar.set_postfix(loss=f"{terms['loss']:.4f}", usage=f"{usage:.0f}%", refresh=False)
         if run.step % log_every == 0 or run.step == tc.steps:
-            rate = (run.step - s0) / max(time.perf_counter() - t0, 1e-9)
             names = ("up", "down") if len(stats) == 2 else ("body",)
             codebooks = {f"{kind}_{name}": s[kind] for kind in ("usage", "perplexity")
                          for name, s in zip(names, stats)}
             logger.log(step=run.step, split="train", **terms, **codebooks,
-                       steps_per_s=rate, lr=run.optimizer.param_groups[0]["lr"])
+                       **rate.read(run.step), lr=run.optimizer.param_groups[0]["lr"])
         if run.step % tc.val_every == 0 or run.step == tc.steps:
             if rt.is_main:
                 last_val = validate(run.model, run.val, rt.device)
@@ -169,8 +169,10 @@ def loop(run: Run, progress: bool = True, log_every: int = 10) -> dict:
                 bar.write(f"step {run.step}: val MPJPE {last_val['mpjpe_mm']:.1f} mm "
                           f"(world {last_val['mpjpe_world_mm']:.1f} mm), usage {usage:.0f}%")
             rt.barrier()
+            rate.pause(run.step)
         if run.step % tc.ckpt_every == 0 or run.step == tc.steps:
             L.save_run(run)
+            rate.pause(run.step)
     bar.close()
     return last_val
 
@@ -178,10 +180,11 @@ def loop(run: Run, progress: bool = True, log_every: int = 10) -> dict:
 def train_vqvae(preset_name: str, data: str, out, steps: int | None = None, batch: int | None = None,
                 device: str = "cpu", resume: bool = False, cache_dir=None, augment: bool = True,
                 seed: int | None = None, progress: bool = True,
-                ablation: AblationConfig | None = None) -> dict:
+                ablation: AblationConfig | None = None, compile_model: bool = False) -> dict:
     """Train (or resume) a VQ-VAE run; returns the last validation metrics and paths.
     `ablation` (default: all switches on) is stored in vqvae.json for stage 2."""
-    run = build(preset_name, data, out, steps, batch, device, resume, cache_dir, augment, seed, ablation)
+    run = build(preset_name, data, out, steps, batch, device, resume, cache_dir, augment, seed, ablation,
+                compile_model)
     try:
         metrics = loop(run, progress)
         weights = export(run)
