@@ -15,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-DATA = "synthetic:16x8"
+DATA = "synthetic:16x12"   # 12 s: longer than the paper and small presets' stage-2 window (488 frames)
 
 
 def _rates(run_dir: Path) -> list[float]:
