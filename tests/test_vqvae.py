@@ -141,12 +141,16 @@ def test_causal_decoder_and_encoder_do_not_look_ahead():
         nc.decoder_state(1)
 
 
-def test_streaming_decode_equals_full_decode():
-    vq = seeded_model()
+@pytest.mark.parametrize("name", ["tiny", "small"])
+def test_streaming_decode_equals_full_decode(name):
+    """The streaming step (convolutions as matrix products over the taps) against the full
+    causal decode (Conv1d), over each preset's dilations and widths."""
+    vq = seeded_model(None if name == "tiny" else preset(name).vqvae)
     vq.feat_std.mul_(0.1)  # non-trivial normalisation
     vq.feat_mean.normal_(std=0.1, generator=torch.Generator().manual_seed(5))
     g = torch.Generator().manual_seed(1)
-    cu, cd = torch.randint(32, (3, 15), generator=g), torch.randint(32, (3, 15), generator=g)
+    k = vq.cfg.n_codes
+    cu, cd = torch.randint(k, (3, 15), generator=g), torch.randint(k, (3, 15), generator=g)
     origin = torch.tensor([[0.0, 0.0], [1.5, -2.0], [-3.0, 0.25]])
     full = vq.decode_joints(cu, cd, origin)  # (3, 120, 24, 3)
     state = vq.decoder_state(3, origin)
