@@ -57,6 +57,16 @@ def _is_bundle(path: Path) -> bool:
     return path.is_dir() and (path / "bundle.json").is_file()
 
 
+def _shipped_name(spec: str, path: Path) -> bool:
+    """A shipped bundle's bare name (``default``) that a directory here without motion files
+    happens to share (e.g. a run directory called default): the name wins."""
+    from midget.bundle import available
+    from midget.metrics.sources import MOTION_EXTS
+
+    return (spec in available() and path.is_dir()
+            and not any(p.suffix.lower() in MOTION_EXTS for p in path.iterdir()))
+
+
 def generate_from_bundle(spec: str, real, device="cpu") -> dict:
     """Generate a dance for the song of every sequence of the evaluated split with the
     model bundle `spec` (a bundle directory or name), seed k for the k-th sequence;
@@ -76,7 +86,7 @@ def _generated(args, real) -> dict:
     from midget.metrics.sources import load_motion_dir
 
     path = Path(args.generated)
-    if _is_bundle(path) or not path.exists():
+    if _is_bundle(path) or not path.exists() or _shipped_name(args.generated, path):
         return generate_from_bundle(args.generated, real, args.device)
     if not path.is_dir():
         raise MidgetError(f"{path}: expected a directory of motion files or a model bundle")
@@ -128,7 +138,8 @@ def run(args) -> int:
         raise MidgetError("--baselines needs --real aistpp:PATH (its train split is the retrieval pool)")
     real = open_real(args.real, args.split, args.up, args.fps, progress=_progress("real"))
     generated = _generated(args, real)
-    if args.baselines and not (_is_bundle(Path(args.generated)) or not Path(args.generated).exists()):
+    g = Path(args.generated)
+    if args.baselines and not (_is_bundle(g) or not g.exists() or _shipped_name(args.generated, g)):
         raise MidgetError(f"{args.generated}: --baselines needs a model bundle (its decoder makes the random-code row)")
     report = evaluate_against(generated, real, energy=args.energy, with_beats=not args.skip_beats,
                               label=f"Generated ({Path(args.generated).name})")
