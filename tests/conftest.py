@@ -18,6 +18,15 @@ def data_dir() -> pathlib.Path:
     return DATA
 
 
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """One torch thread for a module's tests (as the live engine runs), restored after."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 def tiny_bundle(lookahead: int = 0, seed: int = 0):
     """A complete `tiny` model with random weights: enough for every property of the
     generation path that holds for any weights (streaming = offline, timing, I/O)."""

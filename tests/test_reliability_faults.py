@@ -22,7 +22,6 @@ import time
 import numpy as np
 import pytest
 import soundfile as sf
-import torch
 
 from app.audio_input import ArraySource, RecoveringSource
 from app.engine import Engine
@@ -37,12 +36,7 @@ SR = 8000            # a low rate keeps the frontend cheap; every path is rate-i
 BLOCK = 400          # 50 ms: 0.5 s of backoff is exactly 10 blocks
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # conftest: the live engine runs one thread
 
 
 @pytest.fixture(scope="module")

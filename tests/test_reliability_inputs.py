@@ -38,12 +38,7 @@ from midget.export import load_motion
 SR = 44100
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # conftest: the live engine runs one thread
 
 
 @pytest.fixture(scope="module")

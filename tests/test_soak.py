@@ -13,7 +13,6 @@ import json
 
 import numpy as np
 import pytest
-import torch
 
 from app.cli import main
 from app.soak import SOAK_SR, _checkpoints, run_soak
@@ -21,12 +20,7 @@ from conftest import tiny_bundle
 from midget.config import CODE_FRAMES, FPS
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # conftest: the live engine runs one thread
 
 
 def test_checkpoints_fall_on_the_chunk_grid():
