@@ -204,3 +204,24 @@ def test_bad_config_and_inputs_are_one_line_errors():
     bad[0, 1] = g.start_up + 1
     with pytest.raises(MidgetError, match="upper codes"):
         g(music, bad, down)
+
+
+def test_bench_prints_the_weights_a_step_streams_and_their_memory_floor(capsys):
+    from midget.models.bench import bench_gpt
+    [row] = bench_gpt(presets=("tiny",), steps=4, recompute_steps=2, threads=1)
+    cfg = preset("tiny")
+    C, K = cfg.gpt.n_embd, cfg.vqvae.n_codes
+    gpt = CrossCondGPT(replace(cfg.gpt, n_codes_up=K, n_codes_down=K))
+    from midget.audio.features import MusicFrontend
+    from midget.models.music import MusicExtractor
+    from midget.models.vqvae import MotionVQVAE
+    music = MusicExtractor(replace(cfg.music, in_dim=MusicFrontend(cfg.features).dim))
+    vq = MotionVQVAE(cfg.vqvae)
+    decoders = count_parameters(vq.up.decoder) + count_parameters(vq.down.decoder)
+    # every fp32 weight once, but of the two embedding tables (K codes + START, C wide) only rows
+    expected = 4 * (count_parameters(music) + count_parameters(gpt) - 2 * (K + 1) * C + decoders)
+    assert row["weights_mb"] * 1e6 == pytest.approx(expected)
+    assert row["read_bandwidth"] > 1e8
+    out = capsys.readouterr().out
+    floor = expected / row["read_bandwidth"] * 1e3
+    assert f"tiny {expected / 1e6:.1f} MB = {floor:.2f} ms" in out

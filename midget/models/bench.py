@@ -13,6 +13,12 @@ same machine load:
 All models have random weights (latency does not depend on training); the window is
 filled before timing starts, so the numbers are the steady state of a long session.
 
+A step reads every weight of the extractor, the GPT (all but its embedding tables, of which
+it reads three rows) and the two decoders once, and at batch 1 does little arithmetic per
+weight, so on a CPU the larger presets are bound by memory bandwidth: the table prints the
+bytes of weights one step streams and that figure divided by this machine's measured read
+bandwidth (`read_bandwidth`), a floor no implementation at this precision gets under.
+
 On CUDA (`device`) the models run on the GPU and every part is timed up to a
 `torch.cuda.synchronize`; the frontend stays on the CPU as in the live app. With
 `dancers` B > 1 one step serves B dancers of one song, as `DanceSession` does: the music
@@ -120,6 +126,25 @@ class StepBench:
         return gpt_step, window
 
 
+def streamed_bytes(b: StepBench) -> int:
+    """Bytes of weights one step reads: extractor, GPT without its embedding tables, decoders."""
+    gpt = [p for n, p in b.gpt.named_parameters() if not n.startswith("tok_")]
+    dec = [p for h in b.vq.halves for p in h.decoder.parameters()]
+    return sum(p.numel() * p.element_size() for p in [*b.music.parameters(), *gpt, *dec])
+
+
+def read_bandwidth(mib: int = 512, repeats: int = 3) -> float:
+    """This machine's memory read bandwidth in bytes/s: the best of `repeats` sums over a
+    buffer much larger than any cache (one pass reads every byte once)."""
+    x = torch.ones(mib * 2**20 // 4)
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        x.sum()
+        best = min(best, time.perf_counter() - t0)
+    return x.numel() * 4 / best
+
+
 def _pct(xs: list[float], q: float) -> float:
     return 1000.0 * float(np.percentile(np.asarray(xs), q))
 
@@ -151,7 +176,7 @@ def bench_preset(name: str, steps: int = 200, recompute_steps: int = 40,
                     times_r[k].append(v)
     row = {"preset": name, "gpt_params": count_parameters(b.gpt), "context": W,
            "steps": steps, "recompute_steps": recompute_steps, "dancers": dancers,
-           "device": describe(b.device)}
+           "device": describe(b.device), "weights_mb": streamed_bytes(b) / 1e6}
     for part in ("features", "music", "gpt", "decode"):
         row[f"{part}_p50"] = _pct(times_c[part], 50)
     for tag, times in (("cache", times_c), ("recompute", times_r)):
@@ -163,7 +188,8 @@ def bench_preset(name: str, steps: int = 200, recompute_steps: int = 40,
     return row
 
 
-def format_table(rows: list[dict], threads: int, load: tuple[float, float]) -> str:
+def format_table(rows: list[dict], threads: int, load: tuple[float, float],
+                 bandwidth: float | None = None) -> str:
     device = rows[0]["device"] if rows else "cpu"
     head = (f"one step = features for 8 frames + music extractor + GPT step + decode; "
             f"budget {BUDGET_MS:.1f} ms; models on {device}, torch threads {threads} on "
@@ -181,6 +207,11 @@ def format_table(rows: list[dict], threads: int, load: tuple[float, float]) -> s
         f"{r['preset']} x{r['dancers']} {r['gpt_speedup']:.1f}x" for r in rows))
     lines.append("RTF = step time / budget (below 1 keeps up with the music); part columns are "
                  "cache-path p50")
+    if bandwidth:
+        lines.append(f"weights one step reads, against this machine's read bandwidth "
+                     f"({bandwidth / 1e9:.1f} GB/s): " + ", ".join(
+                         f"{r['preset']} {r['weights_mb']:.1f} MB = {r['weights_mb'] * 1e6 / bandwidth * 1e3:.2f} ms"
+                         for r in rows if r["dancers"] == min(x["dancers"] for x in rows)))
     for name in dict.fromkeys(r["preset"] for r in rows):
         ok = [r["dancers"] for r in rows if r["preset"] == name and r["cache_p99"] <= BUDGET_MS]
         lines.append(f"dancers in real time ({name}): " + (
@@ -198,7 +229,10 @@ def bench_gpt(presets=("tiny", "small", "paper"), steps: int = 200, recompute_st
     torch.set_num_threads(threads)
     try:
         rows = [bench_preset(name, steps, recompute_steps, device, n) for name in presets for n in dancers]
+        bandwidth = read_bandwidth() if torch.device(device).type == "cpu" else None
     finally:
         torch.set_num_threads(before)
-    print(format_table(rows, threads, (load0, os.getloadavg()[0])), file=file)
+    for r in rows:
+        r["read_bandwidth"] = bandwidth
+    print(format_table(rows, threads, (load0, os.getloadavg()[0]), bandwidth), file=file)
     return rows
