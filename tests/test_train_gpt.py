@@ -103,3 +103,44 @@ def test_feature_cache_key_ignores_fields_at_their_old_default():
     old = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "beat_tracker"}
     assert paired.config_key(cfg) == hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()[:12]
     assert paired.config_key(FeatureConfig(beat_tracker="pll")) != paired.config_key(cfg)
+
+
+@pytest.mark.slow
+def test_tiny_end_to_end_stage1_stage2_generate(tmp_path):
+    """Both stages learn (against what an untrained model scores) and the bundle dances a
+    held-out song of the corpus; the Beat Align Scores of that dance and of random codes
+    through the same decoder are printed (the tiny model does not beat random codes yet)."""
+    import json
+    import math
+
+    from midget.audio.io import load_audio
+    from midget.bundle import load_bundle
+    from midget.data import aistpp
+    from midget.data.synth.corpus import generate_corpus
+    from midget.generate import generate
+    from midget.metrics.baselines import random_code_dances
+    from midget.metrics.beats import beat_align_score, clip_to_motion, load_beats_json, motion_beats
+    from midget.train.vqvae import train_vqvae
+
+    corpus = generate_corpus(tmp_path / "corpus", 24, 8.0, 0, progress=False)
+    cache = tmp_path / "cache"
+    vq = train_vqvae("tiny", str(corpus), tmp_path / "vq", steps=300, cache_dir=cache, progress=False)
+    vals = [r["mpjpe_mm"] for r in map(json.loads, (tmp_path / "vq" / "metrics.jsonl").open()) if "mpjpe_mm" in r]
+    assert vals[-1] < vals[0] and vq["mpjpe_mm"] < 150.0        # the first value is after 100 steps
+    r = G.train_gpt(tmp_path / "vq", str(corpus), tmp_path / "gpt", steps=200, cache_dir=cache, progress=False)
+    k = math.log(32)                       # cross-entropy of a uniform guess over tiny's 32 codes
+    assert r["ce_up"] < 0.7 * k and r["ce_down"] < 0.7 * k
+
+    bundle = load_bundle(r["bundle"])
+    ds = aistpp.AISTDataset(corpus)
+    name = ds.names("test")[0]
+    seq = ds.load(name, require_music=True)
+    audio, sr = load_audio(seq.music_path)
+    motion = generate(bundle, audio, sr, seed=0)
+    assert motion.frames == math.ceil(len(audio) / sr * 60) and np.isfinite(motion.joints).all()
+    beats = clip_to_motion(load_beats_json(seq.beats_path), motion.frames)
+    rnd = random_code_dances(bundle, {name: motion.frames})[name]
+    ba_gen = beat_align_score(beats, motion_beats(motion.joints))
+    ba_rnd = beat_align_score(beats, motion_beats(rnd))
+    print(f"tiny end to end on {name}: BA generated {ba_gen:.3f}, random codes {ba_rnd:.3f}, "
+          f"ground truth {beat_align_score(beats, motion_beats(seq.joints[:motion.frames])):.3f}")
