@@ -109,8 +109,8 @@ def test_feature_cache_key_ignores_fields_at_their_old_default():
 def test_tiny_end_to_end_stage1_stage2_generate(tmp_path):
     """Both stages learn (against what an untrained model scores) and the bundle dances a
     held-out song of the corpus; the Beat Align Scores of that dance and of random codes
-    through the same decoder are printed (the tiny model does not beat random codes yet)."""
-    import json
+    through the same decoder are printed, not asserted: at this size the dance is not yet
+    aligned to the beat (README, "The default model")."""
     import math
 
     from midget.audio.io import load_audio
@@ -122,17 +122,19 @@ def test_tiny_end_to_end_stage1_stage2_generate(tmp_path):
     from midget.metrics.beats import beat_align_score, clip_to_motion, load_beats_json, motion_beats
     from midget.train.vqvae import train_vqvae
 
-    corpus = generate_corpus(tmp_path / "corpus", 24, 8.0, 0, progress=False)
+    corpus = generate_corpus(tmp_path / "corpus", 40, 16.0, 0, progress=False)
     cache = tmp_path / "cache"
-    vq = train_vqvae("tiny", str(corpus), tmp_path / "vq", steps=300, cache_dir=cache, progress=False)
-    vals = [r["mpjpe_mm"] for r in map(json.loads, (tmp_path / "vq" / "metrics.jsonl").open()) if "mpjpe_mm" in r]
-    assert vals[-1] < vals[0] and vq["mpjpe_mm"] < 150.0        # the first value is after 100 steps
+    vq = train_vqvae("tiny", str(corpus), tmp_path / "vq", steps=500, cache_dir=cache, progress=False)
+    ds = aistpp.AISTDataset(corpus)
+    # the best constant answer: every val frame's root-relative pose replaced by their mean
+    rel = np.concatenate([j - j[:, :1] for j in (ds.load(n).joints for n in ds.names("val"))])
+    mean_pose_mm = 1000 * np.linalg.norm(rel - rel.mean(0), axis=-1)[:, 1:].mean()
+    assert vq["mpjpe_mm"] < 0.75 * mean_pose_mm, (vq["mpjpe_mm"], mean_pose_mm)
     r = G.train_gpt(tmp_path / "vq", str(corpus), tmp_path / "gpt", steps=200, cache_dir=cache, progress=False)
     k = math.log(32)                       # cross-entropy of a uniform guess over tiny's 32 codes
     assert r["ce_up"] < 0.7 * k and r["ce_down"] < 0.7 * k
 
     bundle = load_bundle(r["bundle"])
-    ds = aistpp.AISTDataset(corpus)
     name = ds.names("test")[0]
     seq = ds.load(name, require_music=True)
     audio, sr = load_audio(seq.music_path)
@@ -142,5 +144,7 @@ def test_tiny_end_to_end_stage1_stage2_generate(tmp_path):
     rnd = random_code_dances(bundle, {name: motion.frames})[name]
     ba_gen = beat_align_score(beats, motion_beats(motion.joints))
     ba_rnd = beat_align_score(beats, motion_beats(rnd))
-    print(f"tiny end to end on {name}: BA generated {ba_gen:.3f}, random codes {ba_rnd:.3f}, "
+    print(f"tiny end to end: val MPJPE {vq['mpjpe_mm']:.1f} mm (mean pose {mean_pose_mm:.1f} mm), val CE "
+          f"{r['ce_up']:.2f}/{r['ce_down']:.2f} (uniform {k:.2f}); on {name}: BA generated {ba_gen:.3f}, "
+          f"random codes {ba_rnd:.3f}, "
           f"ground truth {beat_align_score(beats, motion_beats(seq.joints[:motion.frames])):.3f}")

@@ -117,6 +117,21 @@ def test_windows_and_statistics():
     assert [len(b) for b in batches] == [3, 1]
 
 
+def test_augmented_statistics_are_those_of_the_augmented_frames(data_dir):
+    # a real dancer facing one way: hip x barely moves until the window is turned
+    raw = W.joints_to_raw(real_joints(data_dir))
+    plain, aug = W.feature_stats([raw]), W.feature_stats([raw], augmented=True)
+    g = torch.Generator().manual_seed(0)
+    frames = raw[:, None].repeat(400, 1, 1, 1)  # every frame as a one-frame window, 400 draws each
+    drawn = W.raw_to_features(W.augment(frames, g))[:, 0].double()  # (400 T, 72)
+    moving = aug.std > 10 * W.STD_FLOOR
+    np.testing.assert_allclose(drawn.mean(0)[moving] / aug.std[moving], aug.mean[moving] / aug.std[moving],
+                               atol=0.02)
+    np.testing.assert_allclose(drawn.std(0)[moving], aug.std[moving], rtol=0.02)
+    # the unturned statistics underrate the turned frames' spread several times over somewhere
+    assert (drawn.std(0)[moving] / plain.std[moving]).max() > 3
+
+
 def test_window_errors():
     with pytest.raises(MidgetError, match="no sequence is at least 64 frames long"):
         W.MotionWindows([torch.zeros(40, 24, 3)], ["a"], window=64, stride=8)

@@ -144,12 +144,31 @@ class Normalisation:
         return x * self.std + self.mean
 
 
-def feature_stats(raws: list[torch.Tensor]) -> Normalisation:
-    """Per-dimension mean/std of the features over every frame of the given sequences."""
-    feats = torch.cat([raw_to_features(r.double()) for r in raws], 0)  # (N, 72)
-    mean = feats.mean(0)
-    std = feats.std(0, unbiased=False).clamp_min(STD_FLOOR)
-    return Normalisation(mean.float(), std.float())
+def feature_stats(raws: list[torch.Tensor], augmented: bool = False) -> Normalisation:
+    """Per-dimension mean/std of the features over every frame of the given sequences.
+
+    `augmented`: the statistics of what `augment` makes of those frames, the inputs the
+    model is trained on: a mirror swaps each joint with its partner (x negated) half the
+    time and a uniform turn about +y spreads every horizontal pair over the circle, so
+    each joint's y takes the pooled mean/variance of the joint and its partner, and its x
+    and z have mean 0 and the pooled mean square of (x^2 + z^2) / 2. Statistics of the
+    unturned frames would instead blow up the horizontal coordinates of dancers who face
+    one way (a hip's x barely moves until the window is turned), and the L1 loss in that
+    space would spend the model on them.
+    """
+    raw = torch.cat([r.double() for r in raws], 0)                      # (N, 24, 3)
+    if augmented:
+        sq = raw.square().mean(0)                                       # (24, 3) E[c^2]
+        mean_y = (raw[..., 1].mean(0) + raw[..., _MIRROR, 1].mean(0)) / 2  # (24,)
+        msq_y = (sq[:, 1] + sq[_MIRROR, 1]) / 2
+        msq_h = (sq[:, 0] + sq[:, 2] + sq[_MIRROR, 0] + sq[_MIRROR, 2]) / 4
+        mean = torch.stack([torch.zeros_like(mean_y), mean_y, torch.zeros_like(mean_y)], -1)
+        var = torch.stack([msq_h, msq_y - mean_y.square(), msq_h], -1)
+        mean, std = raw_to_features(mean[None])[0], raw_to_features(var.clamp_min(0).sqrt()[None])[0]
+    else:
+        feats = raw_to_features(raw)                                    # (N, 72)
+        mean, std = feats.mean(0), feats.std(0, unbiased=False)
+    return Normalisation(mean.float(), std.clamp_min(STD_FLOOR).float())
 
 
 # ----------------------------------------------------------------------------- windows
@@ -189,8 +208,8 @@ class MotionWindows:
         raws = [joints_to_raw(torch.as_tensor(np.asarray(j, dtype=np.float64))).float() for j in joints]
         return cls(raws, names, window, stride, where)
 
-    def stats(self) -> Normalisation:
-        return feature_stats(self.raws)
+    def stats(self, augmented: bool = False) -> Normalisation:
+        return feature_stats(self.raws, augmented)
 
     def to(self, device) -> "MotionWindows":
         """Keep the sequences on `device` (a GPU: batches are cut and augmented there, so

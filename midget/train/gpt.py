@@ -182,7 +182,7 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
 
     if vqvae is None:  # no VQ-VAE: the motion statistics come from this training split
         vqvae = ChunkPoses(cfg.vqvae)
-        vqvae.set_normalisation(train.motion.stats())
+        vqvae.set_normalisation(train.motion.stats(augmented=augment))
         vqvae.to(rt.device)
     for p in vqvae.parameters():
         p.requires_grad_(False)

@@ -68,7 +68,7 @@ def build(preset_name: str, data: str, out, steps: int | None = None, batch: int
 
     torch.manual_seed(tc.seed)  # same initial weights on every rank
     model = build_vqvae(cfg)
-    model.set_normalisation(train.stats())
+    model.set_normalisation(train.stats(augmented=augment))
     train.to(rt.device)  # on a GPU the batches are cut there (no host work between steps)
     model.to(rt.device)
     optimizer = torch.optim.Adam(model.parameters(), lr=tc.lr, betas=tc.betas)
