@@ -30,7 +30,8 @@ Windows
 (``window`` frames every ``stride`` frames; shorter sequences are skipped), and
 draws augmented, normalised batches from a `torch.Generator` (whose state is part
 of a training checkpoint). Normalisation statistics are per-dimension mean/std of
-the 72 features over every frame of the training split; the model stores them.
+the 72 features over every frame of the training split, as the augmentation turns
+and mirrors them when training augments (`feature_stats`); the model stores them.
 """
 
 from __future__ import annotations
