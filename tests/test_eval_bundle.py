@@ -13,9 +13,15 @@ def test_eval_generates_from_a_bundle_for_every_test_song(tmp_path, capsys):
     bundle = save_bundle(tiny_bundle(), tmp_path / "bundle")
     out = tmp_path / "result.json"
     assert main(["eval", "--generated", str(bundle), "--real", f"aistpp:{corpus}", "--split", "test",
-                 "--json", str(out)]) == 0
+                 "--json", str(out), "--shifts", "6"]) == 0
     table = capsys.readouterr().out
     assert "Ground Truth" in table and "Generated" in table
+    # the shift table: 13 shifts -6..6; the real dances peak at 0 (their stops are on the beat)
+    head, = [ln for ln in table.splitlines() if ln.startswith("s ")]
+    assert head.split()[1:] == [f"{s:+d}" for s in range(-6, 7)]
+    gt, = [ln for ln in table.splitlines() if ln.startswith("Ground Truth ") and len(ln.split()) == 15]
+    vals = [float(v) for v in gt.split()[2:]]
+    assert vals.index(max(vals)) in (5, 6, 7)          # within a frame of no shift
     result = json.loads(out.read_text())
     gen = result["rows"]["Generated (bundle)"]
     assert gen["n"] == result["rows"]["Ground Truth"]["n"] >= 1
@@ -34,3 +40,9 @@ def test_a_shipped_name_wins_over_a_directory_without_motions(tmp_path, capsys, 
                  "--json", "r.json"]) == 0
     rows = json.loads((tmp_path / "r.json").read_text())["rows"]
     assert rows["Generated (default)"]["n"] == rows["Ground Truth"]["n"] >= 1
+
+
+def test_negative_shifts_is_a_one_line_error(capsys):
+    assert main(["eval", "--generated", "g", "--real", "r", "--shifts", "-2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["midget: error: --shifts must be 0 (off) or more, got -2"]

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.signal import argrelextrema
 
-from midget.metrics.beats import (beat_align_score, beat_consistency, beat_frames,
+from midget.metrics.beats import (beat_align_by_shift, beat_align_score, beat_consistency, beat_frames,
                                   beat_frames_from_flags, clip_to_motion, load_beats_json,
                                   local_minima, motion_beats, smoothed_speed)
 from midget.skeleton import rest_pose
@@ -55,6 +55,18 @@ def test_beats_on_the_minima_score_one_and_three_frames_off_exp_minus_half():
     assert beat_align_score(music, dance) == 1.0
     assert beat_align_score(music + 3, dance) == pytest.approx(math.exp(-0.5), rel=1e-12)
     assert beat_align_score(music - 3, dance) == pytest.approx(math.exp(-0.5), rel=1e-12)
+
+
+def test_ba_by_shift_peaks_where_the_dance_meets_the_music():
+    walk = pulsing_walk()
+    music = interior_beats(len(walk)) + 4            # the music 4 frames after the dance's stops
+    shifts = [-6, -4, -2, 0, 2, 4, 6]
+    ba = beat_align_by_shift(music, walk, shifts)
+    assert ba[shifts.index(4)] == 1.0                 # moving the dance 4 frames later aligns it
+    assert ba[shifts.index(2)] == pytest.approx(math.exp(-4 / 18), rel=1e-12)   # 2 frames off
+    assert ba[shifts.index(0)] == pytest.approx(beat_align_score(clip_to_motion(music, len(walk)),
+                                                                 motion_beats(walk)))
+    assert ba.argmax() == shifts.index(4)
 
 
 def test_ba_and_bc_by_hand():

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from midget.device import add_device_arg
 from midget.errors import MidgetError
 from midget.metrics.kinetic import ENERGY_MODES
@@ -44,6 +46,9 @@ def register(sub) -> None:
     add_device_arg(p)
     p.add_argument("--skip-beats", action="store_true",
                    help="do not look up music beats (BA and BC become n/a)")
+    p.add_argument("--shifts", type=int, default=0, metavar="N",
+                   help="also print each row's BA with the dances moved -N..+N frames against the "
+                        "music: a dance that follows the beat peaks at 0, one that does not is flat")
     p.set_defaults(func=run)
 
 
@@ -126,12 +131,43 @@ def baseline_rows(spec: str, real, generated: dict, device="cpu") -> dict:
             "Retrieval (nearest music)": retrieved}
 
 
+def _rows_of_dances(real, generated: dict, report, baselines: dict) -> dict:
+    """Row label -> the dances scored in it (Ground Truth, generated, baselines)."""
+    gt = {n: real.reference[n] for n in real.split_names}
+    label = next(k for k in report.rows if k.startswith("Generated"))
+    return {"Ground Truth": gt, label: generated, **baselines}
+
+
+def shift_table(rows: dict, real, n: int) -> str:
+    """Mean BA per row with the dances moved by -n..n frames (every n/6-th shift)."""
+    from midget.metrics.beats import beat_align_by_shift
+    from midget.metrics.sources import generated_beats
+
+    if n < 1:
+        raise MidgetError(f"--shifts must be at least 1, got {n}")
+    step = max(1, n // 6)
+    shifts = list(range(-(n // step) * step, n + 1, step))
+    width = max(len(k) for k in rows) + 2
+    lines = [f"BA with the dances moved by s frames against the music beats (s > 0: later)",
+             "s".ljust(width) + "".join(f"{s:>+7d}" for s in shifts)]
+    for label, dances in rows.items():
+        beats, _ = generated_beats(dances, real)
+        scores = [beat_align_by_shift(beats[k], dances[k], shifts) for k in dances if k in beats]
+        if not scores:
+            continue
+        mean = np.nanmean(np.stack(scores), axis=0)
+        lines.append(label.ljust(width) + "".join(f"{v:7.3f}" for v in mean))
+    return "\n".join(lines)
+
+
 def run(args) -> int:
     from midget.metrics.sources import generated_beats, evaluate_against, open_real
 
     from midget.device import resolve_device
 
     args.device = resolve_device(args.device)
+    if args.shifts < 0:
+        raise MidgetError(f"--shifts must be 0 (off) or more, got {args.shifts}")
     if args.fps is not None and args.fps <= 0:
         raise MidgetError(f"--fps must be positive, got {args.fps}")
     if args.baselines and not args.real.startswith("aistpp:"):
@@ -143,13 +179,16 @@ def run(args) -> int:
         raise MidgetError(f"{args.generated}: --baselines needs a model bundle (its decoder makes the random-code row)")
     report = evaluate_against(generated, real, energy=args.energy, with_beats=not args.skip_beats,
                               label=f"Generated ({Path(args.generated).name})")
-    if args.baselines:
-        for label, dances in baseline_rows(args.generated, real, generated, args.device).items():
+    baselines = baseline_rows(args.generated, real, generated, args.device) if args.baselines else {}
+    if baselines:
+        for label, dances in baselines.items():
             extra = evaluate_against(dances, real, energy=args.energy, with_beats=not args.skip_beats,
                                      label=label)
             report.rows[label] = extra.rows[label]
             report.per_sequence += [r for r in extra.per_sequence if r["row"] == label]
     print(report.table())
+    if args.shifts:
+        print(shift_table(_rows_of_dances(real, generated, report, baselines), real, args.shifts))
     missing = report.settings["without_music"]
     split = args.split if args.real.startswith("aistpp:") else "every file"
     print(f"reference: {report.n_reference} real sequences from {args.real}; ground truth: "

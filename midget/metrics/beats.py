@@ -69,6 +69,19 @@ def beat_consistency(music_beats, motion_beat_frames, sigma: float = BEAT_SIGMA)
     return _score(motion_beat_frames, music_beats, sigma)
 
 
+def beat_align_by_shift(music_beats, joints: np.ndarray, shifts, sigma: float = BEAT_SIGMA) -> np.ndarray:
+    """BA of a dance moved by each of `shifts` frames against its music: (len(shifts),).
+
+    Shift s compares music beat b with the motion beats m + s (the dance played s frames
+    later). A dance that follows the beat scores highest at 0 and falls off within a few
+    frames; one whose timing has nothing to do with the beat scores about the same at
+    every shift, whatever its BA at 0.
+    """
+    motion = motion_beats(joints)
+    music = clip_to_motion(music_beats, len(joints))
+    return np.array([beat_align_score(music, motion + s, sigma) for s in shifts])
+
+
 def beat_frames(beats, unit: str = "seconds", fps: float = FPS) -> np.ndarray:
     """Beat frame indices at `fps` from beat times in seconds or frame numbers."""
     b = np.asarray(beats, dtype=np.float64).reshape(-1)
