@@ -164,6 +164,23 @@ def test_streaming_decode_equals_full_decode(name):
     assert state.steps == 15
 
 
+def test_streaming_decoder_follows_new_weights():
+    """The stacked decoder is built once per model and rebuilt when a decoder weight changed."""
+    vq, other = seeded_model(seed=0), seeded_model(seed=1)
+    for m in (vq, other):  # residual projections start at zero: give them weights
+        for p in m.parameters():
+            p.data.add_(0.05 * torch.randn(p.shape, generator=torch.Generator().manual_seed(p.numel())))
+    codes = torch.tensor([[3, 7, 1]]), torch.tensor([[2, 2, 9]])
+    def streamed(model):
+        state = model.decoder_state(1)
+        return torch.cat([model.decode_step(state, codes[0][:, t], codes[1][:, t])[0] for t in range(3)], 1)
+    first = streamed(vq)
+    assert vq.decoder_state(1).decoder is vq.decoder_state(1).decoder     # cached while unchanged
+    vq.load_state_dict(other.state_dict())
+    assert (streamed(vq) - other.decode_joints(*codes)).abs().max() < 1e-5
+    assert (first - streamed(vq)).abs().max() > 1e-3
+
+
 def test_decoded_root_is_the_integrated_velocity():
     vq = seeded_model()
     g = torch.Generator().manual_seed(2)

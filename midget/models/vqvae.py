@@ -31,7 +31,8 @@ The model (`MotionVQVAE`, attributes ``up``, ``down``, and the normalisation buf
   the same on joints (B, T, 24, 3) metres, the root integrated from origin_xz (B, 2);
 - streaming: ``state = vq.decoder_state(batch)``, then
   ``frames, state = vq.decode_step(state, code_up (B,), code_down (B,))`` gives the 8
-  new frames as joints (B, 8, 24, 3), equal to the full causal decode.
+  new frames as joints (B, 8, 24, 3), equal to the full causal decode; the step runs
+  both halves' decoders as one (`midget.models.stream_decoder`).
 
 Whole-body mode (``two_codebooks=False``, the ablation "w/o upper/lower"): one
 `HalfVQVAE` named ``body`` over all 72 values and one codebook; every method keeps
@@ -52,19 +53,13 @@ from midget.data import windows as W
 from midget.errors import MidgetError
 from midget.losses import reconstruction_loss
 from midget.models.quantizer import EMACodebook
-
-StreamCache = dict  # conv module -> its last inputs (B, C, pad)
-
+from midget.models.stream_decoder import StackedDecoder
 
 # ----------------------------------------------------------------------------- layers
 
 class TemporalConv(nn.Conv1d):
-    """Conv1d over time, left-padded when causal, symmetric otherwise.
-
-    In streaming use (`cache` given; causal, stride 1) the zero padding is replaced by
-    the layer's previous inputs, kept in the cache: running chunk after chunk equals
-    running the whole sequence at once.
-    """
+    """Conv1d over time, left-padded when causal, symmetric otherwise (streaming: see
+    `midget.models.stream_decoder`, which holds each layer's previous inputs instead)."""
 
     def __init__(self, c_in: int, c_out: int, kernel: int, stride: int = 1, dilation: int = 1,
                  causal: bool = True):
@@ -72,30 +67,10 @@ class TemporalConv(nn.Conv1d):
         self.causal = causal
         self.pad = dilation * (kernel - 1) + 1 - stride  # keeps T_out = T_in / stride
 
-    def forward(self, x: torch.Tensor, cache: StreamCache | None = None) -> torch.Tensor:
-        if cache is None:
-            left = self.pad if self.causal else self.pad // 2
-            x = F.pad(x, (left, self.pad - left))  # (B, C, T + pad)
-        elif self.pad:
-            prev = cache.get(self)
-            if prev is None:
-                prev = x.new_zeros(x.shape[0], x.shape[1], self.pad)
-            x = torch.cat([prev, x], -1)  # (B, C, pad + n)
-            cache[self] = x[..., x.shape[-1] - self.pad:]
-        if cache is not None and self.stride[0] == 1:
-            return self._tap_matmul(x)
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        left = self.pad if self.causal else self.pad // 2
+        x = F.pad(x, (left, self.pad - left))  # (B, C, T + pad)
         return self._conv_forward(x, self.weight, self.bias)
-
-    def _tap_matmul(self, x: torch.Tensor) -> torch.Tensor:
-        """The same convolution as one matrix product over the stacked taps: for the few
-        frames of a streaming step this is several times faster than Conv1d on CPU (no
-        per-call weight re-layout), and equal to it within float rounding."""
-        k, d = self.kernel_size[0], self.dilation[0]
-        n = x.shape[-1] - d * (k - 1)
-        xt = x.transpose(1, 2)  # (B, L, C)
-        taps = torch.stack([xt[:, j * d: j * d + n] for j in range(k)], 3)  # (B, n, C, k)
-        w = self.weight.reshape(self.weight.shape[0], -1)  # (C_out, C k), a view
-        return F.linear(taps.reshape(x.shape[0], n, -1), w, self.bias).transpose(1, 2)  # (B, C_out, n)
 
 
 class ResBlock(nn.Module):
@@ -106,9 +81,9 @@ class ResBlock(nn.Module):
         nn.init.zeros_(self.proj.weight)  # each block starts as the identity: faster, stabler start
         nn.init.zeros_(self.proj.bias)
 
-    def forward(self, x: torch.Tensor, cache: StreamCache | None = None) -> torch.Tensor:
-        h = self.conv(F.relu(x), cache)  # (B, W, T)
-        return x + self.proj(F.relu(h), cache)
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.conv(F.relu(x))  # (B, W, T)
+        return x + self.proj(F.relu(h))
 
 
 class ResStack(nn.Module):
@@ -119,9 +94,9 @@ class ResStack(nn.Module):
             dilations = dilations[::-1]
         self.blocks = nn.ModuleList(ResBlock(width, d, causal) for d in dilations)
 
-    def forward(self, x: torch.Tensor, cache: StreamCache | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
         for block in self.blocks:
-            x = block(x, cache)
+            x = block(x)
         return x
 
 
@@ -146,7 +121,7 @@ class Encoder(nn.Module):
 
 
 class Decoder(nn.Module):
-    """(B, code_dim, T') -> (B, C_out, T' * 2**stages); streams with a cache when causal."""
+    """(B, code_dim, T') -> (B, C_out, T' * 2**stages)."""
 
     def __init__(self, c_out: int, cfg: VQVAEConfig):
         super().__init__()
@@ -158,12 +133,12 @@ class Decoder(nn.Module):
             for _ in range(cfg.stages))
         self.conv_out = TemporalConv(w, c_out, 3, causal=c)
 
-    def forward(self, z: torch.Tensor, cache: StreamCache | None = None) -> torch.Tensor:
-        h = self.conv_in(z, cache)  # (B, W, T')
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        h = self.conv_in(z)  # (B, W, T')
         for stage in self.stages:
-            h = stage["res"](h, cache)
-            h = stage["up"](h.repeat_interleave(2, dim=-1), cache)  # (B, W, 2 T')
-        return self.conv_out(h, cache)  # (B, C_out, 8 T')
+            h = stage["res"](h)
+            h = stage["up"](h.repeat_interleave(2, dim=-1))  # (B, W, 2 T')
+        return self.conv_out(h)  # (B, C_out, 8 T')
 
 
 # ----------------------------------------------------------------------------- halves
@@ -183,9 +158,9 @@ class HalfVQVAE(nn.Module):
         """x (B, T, C) -> encoder output (B, T/8, D)."""
         return self.encoder(x.transpose(1, 2)).transpose(1, 2)
 
-    def decode_codes(self, q: torch.Tensor, cache: StreamCache | None = None) -> torch.Tensor:
+    def decode_codes(self, q: torch.Tensor) -> torch.Tensor:
         """Code vectors (B, T', D) -> (B, 8 T', C)."""
-        return self.decoder(q.transpose(1, 2), cache).transpose(1, 2)
+        return self.decoder(q.transpose(1, 2)).transpose(1, 2)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """x (B, T, C) -> (reconstruction (B, T, C), codes (B, T/8), commitment loss)."""
@@ -196,12 +171,12 @@ class HalfVQVAE(nn.Module):
 
 @dataclass
 class DecoderState:
-    """Streaming decoder state: per-layer input history of both halves (with one codebook
-    `up` holds the whole body's), world root x/z."""
-    up: StreamCache = field(default_factory=dict)
-    down: StreamCache = field(default_factory=dict)
+    """Streaming decoder state: the stacked decoder and its layers' held inputs (see
+    `midget.models.stream_decoder`), world root x/z."""
     root_xz: torch.Tensor | None = None  # (B, 2) float64, the root before the next frame
     steps: int = 0
+    decoder: StackedDecoder | None = None
+    held: list = field(default_factory=list)
 
 
 @dataclass
@@ -334,15 +309,16 @@ class MotionVQVAE(nn.Module):
             raise MidgetError("vqvae.causal is false: this decoder looks at future codes and cannot stream")
         dev = self.feat_mean.device
         root = torch.zeros(batch, 2, device=dev) if origin_xz is None else origin_xz.to(dev)
-        return DecoderState(root_xz=root.double().clone())
+        decoder = StackedDecoder.of(self)
+        return DecoderState(root_xz=root.double().clone(), decoder=decoder, held=decoder.start(batch))
 
     @torch.no_grad()
     def decode_step(self, state: DecoderState, code_up: torch.Tensor,
                     code_down: torch.Tensor | None) -> tuple[torch.Tensor, DecoderState]:
         """One code pair (B,) each -> the 8 frames it finalises, joints (B, 8, 24, 3) metres."""
-        parts = [half.decode_codes(half.quantizer.lookup(c[:, None]), cache)  # (B, 8, 45 | 27 | 72)
-                 for half, c, cache in zip(self.halves, (code_up, code_down), (state.up, state.down))]
-        x = torch.cat(parts, -1)  # (B, 8, 72)
+        q = torch.stack([half.quantizer.lookup(c[:, None])  # (H, B, 1, D)
+                         for half, c in zip(self.halves, (code_up, code_down))])
+        x = torch.cat(state.decoder.step(state.held, q), -1)  # (B, 8, 72)
         joints = self.features_to_joints(x, state.root_xz)  # (B, 8, 24, 3)
         vel_xz = W.features_to_raw(self.normalisation.invert(x.float()))[:, :, 0, [0, 2]]  # (B, 8, 2)
         state.root_xz = state.root_xz + vel_xz.double().sum(1)
