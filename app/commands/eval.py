@@ -131,13 +131,6 @@ def baseline_rows(spec: str, real, generated: dict, device="cpu") -> dict:
             "Retrieval (nearest music)": retrieved}
 
 
-def _rows_of_dances(real, generated: dict, report, baselines: dict) -> dict:
-    """Row label -> the dances scored in it (Ground Truth, generated, baselines)."""
-    gt = {n: real.reference[n] for n in real.split_names}
-    label = next(k for k in report.rows if k.startswith("Generated"))
-    return {"Ground Truth": gt, label: generated, **baselines}
-
-
 def shift_table(rows: dict, real, n: int) -> str:
     """Mean BA per row with the dances moved by -n..n frames (every n/6-th shift)."""
     from midget.metrics.beats import beat_align_by_shift
@@ -177,8 +170,9 @@ def run(args) -> int:
     g = Path(args.generated)
     if args.baselines and not (_is_bundle(g) or not g.exists() or _shipped_name(args.generated, g)):
         raise MidgetError(f"{args.generated}: --baselines needs a model bundle (its decoder makes the random-code row)")
+    label = f"Generated ({Path(args.generated).name})"
     report = evaluate_against(generated, real, energy=args.energy, with_beats=not args.skip_beats,
-                              label=f"Generated ({Path(args.generated).name})")
+                              label=label)
     baselines = baseline_rows(args.generated, real, generated, args.device) if args.baselines else {}
     if baselines:
         for label, dances in baselines.items():
@@ -188,7 +182,8 @@ def run(args) -> int:
             report.per_sequence += [r for r in extra.per_sequence if r["row"] == label]
     print(report.table())
     if args.shifts:
-        print(shift_table(_rows_of_dances(real, generated, report, baselines), real, args.shifts))
+        rows = {"Ground Truth": {n: real.reference[n] for n in real.split_names}, label: generated, **baselines}
+        print(shift_table(rows, real, args.shifts))
     missing = report.settings["without_music"]
     split = args.split if args.real.startswith("aistpp:") else "every file"
     print(f"reference: {report.n_reference} real sequences from {args.real}; ground truth: "
