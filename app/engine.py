@@ -42,6 +42,7 @@ import numpy as np
 from midget.audio.features import bpm_of
 from midget.bundle import Bundle
 from midget.config import CODE_FRAMES, FPS
+from midget.beatguide import BEAT_GUIDE
 from midget.generate import DanceSession, PoseChunk
 
 
@@ -122,12 +123,12 @@ class Engine:
     """Runs a DanceSession on a source in a worker thread (or in virtual time)."""
 
     def __init__(self, bundle: Bundle, source, dancers: int = 1, seed: int = 0,
-                 temperature: float = 1.0, top_k: int | None = None,
+                 temperature: float = 1.0, top_k: int | None = None, beat_guide: int = BEAT_GUIDE,
                  display_delay_s: float | None = None, max_backlog_s: float = 0.25,
                  on_chunk=None):
         self.bundle, self.source = bundle, source
         self.session = DanceSession(bundle, seed=seed, temperature=temperature, top_k=top_k,
-                                    dancers=dancers)
+                                    dancers=dancers, beat_guide=beat_guide)
         self.timeline = Timeline(dancers)
         # the session starts at the ring's read position: an engine built mid-stream
         # (another model) keeps the dance on the audio clock

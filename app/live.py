@@ -17,6 +17,7 @@ from app.audio_input import open_live_source
 from app.engine import Engine
 from app.hud import HudState, beat_flash
 from midget.bundle import available, load_bundle
+from midget.beatguide import BEAT_GUIDE
 from midget.device import resolve_device
 from midget.errors import MidgetError
 
@@ -30,6 +31,7 @@ class LiveOptions:
     seed: int = 0
     temperature: float = 1.0
     top_k: int | None = None
+    beat_guide: int = BEAT_GUIDE
     dancers: int = 1
     playback: bool = True
     blocksize: int = 256
@@ -58,7 +60,7 @@ class LiveApp:
         self.source = source or open_live_source(opts.input, playback=opts.playback,
                                                  blocksize=opts.blocksize, latency=opts.latency)
         self.engine = Engine(self.bundle, self.source, dancers=opts.dancers, seed=opts.seed,
-                             temperature=opts.temperature, top_k=opts.top_k)
+                             temperature=opts.temperature, top_k=opts.top_k, beat_guide=opts.beat_guide)
         self.senders = []
         if opts.vmc:
             from app.vmc import VMCSender
@@ -111,7 +113,8 @@ class LiveApp:
             self.engine.stop()
             self.bundle = bundle
             self.engine = Engine(bundle, self.source, dancers=self.engine.session.n, seed=self.opts.seed,
-                                 temperature=self.engine.session.temperature, top_k=self.opts.top_k)
+                                 temperature=self.engine.session.temperature, top_k=self.opts.top_k,
+                                 beat_guide=self.opts.beat_guide)
             self.engine.start()
         self.say(f"model {name}")
 

@@ -18,6 +18,11 @@ The lookahead is the GPT's trained setting (`GPTConfig.lookahead_codes`).
 in blocks of any size yields the same chunks, bit for bit on CPU, because every step
 runs the same operations on the same inputs whatever the block boundaries.
 
+Beat guidance (`beat_guide` K > 1, the default; midget/beatguide.py): each step draws K
+code pairs per dancer from the GPT's distribution, decodes all of them in one batched call
+and keeps, per dancer, the pair whose 8 frames pause nearest the beats of the causal beat
+clock. K 0 or 1 is plain sampling; greedy decoding (temperature 0) is never guided.
+
 Dancers share one batched GPT and decoder call; each has its own sampling generator
 (seed + k), so dancer k's dance does not depend on how many dancers run beside it only
 through sampling (they all hear the same music).
@@ -38,6 +43,7 @@ import torch
 
 from midget import skeleton as sk
 from midget.audio.features import MusicFrontend
+from midget.beatguide import BEAT_GUIDE, REACH, BeatClock, chunk_scores, near_beats
 from midget.bundle import Bundle
 from midget.config import CODE_FRAMES
 from midget.errors import MidgetError
@@ -71,9 +77,11 @@ class DanceSession:
 
     def __init__(self, bundle: Bundle, seed: int = 0, temperature: float = 1.0,
                  top_k: int | None = None, lookahead: int | None = None, dancers: int = 1,
-                 seed_joints: np.ndarray | None = None):
+                 seed_joints: np.ndarray | None = None, beat_guide: int = BEAT_GUIDE):
         if dancers < 1:
             raise MidgetError(f"dancers must be at least 1, got {dancers}")
+        if beat_guide < 0:
+            raise MidgetError(f"beat_guide must be 0 or more, got {beat_guide}")
         if lookahead is not None and lookahead != bundle.cfg.gpt.lookahead_codes:
             raise MidgetError(f"bundle {bundle.name} was trained with lookahead_codes="
                               f"{bundle.cfg.gpt.lookahead_codes}; lookahead {lookahead} needs a bundle trained for it")
@@ -83,6 +91,8 @@ class DanceSession:
         self.temperature, self.top_k = float(temperature), top_k
         self.lookahead = bundle.cfg.gpt.lookahead_codes
         self.continuous = not bundle.cfg.ablation.vqvae   # the GPT regresses pose chunks
+        self.beat_guide = int(beat_guide)                 # code pairs drawn per step (midget/beatguide.py)
+        self.clock = BeatClock(bundle.cfg.features)
         self.device = next(bundle.gpt.parameters()).device
         self.dtype = next(bundle.gpt.parameters()).dtype      # the GPT's precision (Bundle.set_precision)
         self.frontend = MusicFrontend(bundle.cfg.features)
@@ -98,6 +108,7 @@ class DanceSession:
         """Start over (a new stream from frame 0), optionally with a new seed."""
         b = self.bundle
         self.frontend.reset()
+        self.clock.reset()
         self.music_state = b.music.init_state(1, device=self.device)
         self.pending = np.zeros((0, self.frontend.dim), np.float32)  # frames not yet a whole chunk
         self.tokens = 0                # music tokens produced
@@ -124,6 +135,7 @@ class DanceSession:
         up, down = b.vqvae.encode_joints(seed_pose)                   # (1, 1) codes, or (1, 1, P) pose chunks
         self.prev_up = up[:, 0].expand(n, *up.shape[2:]).clone()      # (N,) or (N, P)
         self.prev_down = None if down is None else down[:, 0].expand(n, *down.shape[2:]).clone()
+        self.last_pose = np.repeat(self.seed_joints[-1:], n, 0)     # (N, 24, 3) the newest frame emitted
 
     # ------------------------------------------------------------------ steps
 
@@ -134,20 +146,49 @@ class DanceSession:
             return logits
         if self.temperature <= 0:
             return logits.argmax(-1)
+        return self._draw(logits, 1)[:, 0]
+
+    def _draw(self, logits: torch.Tensor | None, k: int) -> torch.Tensor | None:
+        """(N, K) logits -> (N, k) codes drawn with replacement (temperature, top-k)."""
+        if logits is None:
+            return None
         logits = logits.float() / self.temperature
         if self.top_k:
             kth = torch.topk(logits, min(self.top_k, logits.shape[-1]), dim=-1).values[:, -1:]
             logits = logits.masked_fill(logits < kth, float("-inf"))
         probs = torch.softmax(logits, -1).cpu()
-        return torch.cat([torch.multinomial(probs[k:k + 1], 1, generator=g)[0]
-                          for k, g in enumerate(self.generators)]).to(logits.device)
+        return torch.stack([torch.multinomial(probs[i], k, replacement=True, generator=g)
+                            for i, g in enumerate(self.generators)]).to(logits.device)
 
     def _emit(self, up: torch.Tensor, down: torch.Tensor) -> PoseChunk:
         frames, self.dec_state = self.bundle.vqvae.decode_step(self.dec_state, up, down)  # (N, 8, 24, 3)
-        chunk = PoseChunk(self.next_chunk, frames.float().cpu().numpy(), self._codes(up), self._codes(down))
+        return self._chunk(frames.float().cpu().numpy(), up, down)
+
+    def _chunk(self, joints: np.ndarray, up: torch.Tensor, down: torch.Tensor | None) -> PoseChunk:
+        chunk = PoseChunk(self.next_chunk, joints, self._codes(up), self._codes(down))
         self.prev_up, self.prev_down = up, down
+        self.last_pose = joints[:, -1]
         self.next_chunk += 1
         return chunk
+
+    def _guided(self, logits_up: torch.Tensor, logits_down: torch.Tensor | None) -> PoseChunk:
+        """Draw `beat_guide` code pairs per dancer, decode them all, keep each dancer's best
+        (midget/beatguide.py)."""
+        n, k = self.n, self.beat_guide
+        up, down = self._draw(logits_up, k), self._draw(logits_down, k)                # (N, k)
+        frames, state = self.bundle.vqvae.decode_step(self.dec_state.repeat(k), up.reshape(-1),
+                                                      None if down is None else down.reshape(-1))
+        frames = frames.float().cpu().numpy().reshape(n, k, *frames.shape[1:])         # (N, k, 8, 24, 3)
+        f0 = self.next_chunk * CODE_FRAMES
+        heard = (self.next_chunk + self.lookahead) * CODE_FRAMES   # the frames its music token covers
+        beats = self.clock.around(f0 - REACH, f0 + CODE_FRAMES + REACH, heard)
+        best = chunk_scores(self.last_pose, frames, near_beats(f0 + np.arange(CODE_FRAMES), beats)).argmax(1)
+        rows = torch.as_tensor(np.arange(n) * k + best, device=up.device)               # (N,)
+        self.dec_state = state.select(rows)
+        pick = torch.as_tensor(best, device=up.device)
+        every = torch.arange(n, device=up.device)
+        return self._chunk(frames[np.arange(n), best], up[every, pick],
+                           None if down is None else down[every, pick])
 
     def _codes(self, codes: torch.Tensor | None) -> np.ndarray:
         """(N,) codes as numpy; -1 where there are none (one codebook, or a pose chunk)."""
@@ -158,6 +199,8 @@ class DanceSession:
     def _gpt_step(self, token: torch.Tensor) -> PoseChunk:
         logits_up, logits_down = self.bundle.gpt.step(self.cache, self._cast(token.expand(self.n, -1)),
                                                       self._cast(self.prev_up), self._cast(self.prev_down))
+        if self.beat_guide > 1 and not self.continuous and self.temperature > 0:
+            return self._guided(self._float(logits_up), self._float(logits_down))
         return self._emit(self._sample(self._float(logits_up)), self._sample(self._float(logits_down)))
 
     def _cast(self, x: torch.Tensor | None) -> torch.Tensor | None:
@@ -174,6 +217,7 @@ class DanceSession:
         if self.next_chunk == 0:
             out.append(self._emit(self.prev_up, self.prev_down))     # chunk 0: the seed pair
         if len(feats):
+            self.clock.note(feats)
             self.last_frame = feats[-1]
             self.pending = np.concatenate([self.pending, feats])
         ready = len(self.pending) // CODE_FRAMES
@@ -193,6 +237,7 @@ class DanceSession:
         for index, tok in steps:
             self.next_chunk = index      # the chunk clock follows the music, even after a failed step
             out.append(self._gpt_step(tok))
+        self.clock.forget(self.next_chunk * CODE_FRAMES - REACH)
         return out
 
     def push(self, samples, sr: int, catch_up: bool = False) -> list[PoseChunk]:
@@ -209,11 +254,13 @@ class DanceSession:
 
 
 def generate(bundle: Bundle, song, sr: int | None = None, seed: int = 0, temperature: float = 1.0,
-             top_k: int | None = None, dancers: int = 1, block: int = 1 << 15) -> Motion:
+             top_k: int | None = None, dancers: int = 1, block: int = 1 << 15,
+             beat_guide: int = BEAT_GUIDE) -> Motion:
     """A whole song (path or array at `sr`) -> Motion; the streaming session over the file
     (read block by block, so memory grows with the dance, not with the audio)."""
     from midget.audio.io import AudioStream
-    session = DanceSession(bundle, seed=seed, temperature=temperature, top_k=top_k, dancers=dancers)
+    session = DanceSession(bundle, seed=seed, temperature=temperature, top_k=top_k, dancers=dancers,
+                           beat_guide=beat_guide)
     chunks: list[PoseChunk] = []
     with contextlib.ExitStack() as stack:
         if isinstance(song, np.ndarray):
@@ -242,7 +289,8 @@ def chunks_to_motion(chunks: list[PoseChunk], frames: int | None = None, dancers
     return Motion(joints=joints, fps=60.0, codes_up=up, codes_down=down)
 
 
-def dances_for_split(bundle: Bundle, real, progress=None, label: str | None = None) -> dict:
+def dances_for_split(bundle: Bundle, real, progress=None, label: str | None = None,
+                     beat_guide: int = BEAT_GUIDE) -> dict:
     """A dance for the song of every sequence of an evaluated split (`real`, a
     `midget.metrics.sources.RealSource`), seed k for the k-th sequence so the dancers of one
     song differ: the set `midget eval` scores a bundle by. Returns name -> joints
@@ -256,6 +304,6 @@ def dances_for_split(bundle: Bundle, real, progress=None, label: str | None = No
         song = real.music_file(name)
         if song is None:
             raise MidgetError(f"{name}: no music file to generate a dance for")
-        motion = generate(bundle, song, seed=k)
+        motion = generate(bundle, song, seed=k, beat_guide=beat_guide)
         out[name] = prepare_joints(motion.joints, motion.fps, "y", f"{label} on {song}")
     return out

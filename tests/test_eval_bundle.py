@@ -13,15 +13,18 @@ def test_eval_generates_from_a_bundle_for_every_test_song(tmp_path, capsys):
     bundle = save_bundle(tiny_bundle(), tmp_path / "bundle")
     out = tmp_path / "result.json"
     assert main(["eval", "--generated", str(bundle), "--real", f"aistpp:{corpus}", "--split", "test",
-                 "--json", str(out), "--shifts", "6"]) == 0
+                 "--json", str(out), "--shifts", "6", "--baselines"]) == 0
     table = capsys.readouterr().out
-    assert "Ground Truth" in table and "Generated" in table
+    assert "Ground Truth" in table and "Generated" in table and "beat guide 8" in table
     # the shift table: 13 shifts -6..6; the real dances peak at 0 (their stops are on the beat)
     head, = [ln for ln in table.splitlines() if ln.startswith("s ")]
     assert head.split()[1:] == [f"{s:+d}" for s in range(-6, 7)]
     gt, = [ln for ln in table.splitlines() if ln.startswith("Ground Truth ") and len(ln.split()) == 15]
     vals = [float(v) for v in gt.split()[2:]]
     assert vals.index(max(vals)) in (5, 6, 7)          # within a frame of no shift
+    shifts = table.split(head)[1].splitlines()
+    for row in ("Generated (bundle)", "Random codes", "Retrieval (nearest music)"):  # every row once
+        assert sum(ln.startswith(row + " ") and len(ln.split()) == len(row.split()) + 13 for ln in shifts) == 1, row
     result = json.loads(out.read_text())
     gen = result["rows"]["Generated (bundle)"]
     assert gen["n"] == result["rows"]["Ground Truth"]["n"] >= 1

@@ -35,12 +35,13 @@ def stream(bundle, audio, sr, blocks, **kw):
     return chunks
 
 
-def test_streaming_in_random_blocks_equals_offline_bit_for_bit(bundle, song):
+@pytest.mark.parametrize("guide", [0, 8])
+def test_streaming_in_random_blocks_equals_offline_bit_for_bit(bundle, song, guide):
     audio, sr = song
-    offline = generate(bundle, audio, sr, seed=3, temperature=1.0)
+    offline = generate(bundle, audio, sr, seed=3, temperature=1.0, beat_guide=guide)
     rng = np.random.default_rng(0)
     blocks = rng.integers(1, 9000, size=60)
-    chunks = stream(bundle, audio, sr, blocks, seed=3)
+    chunks = stream(bundle, audio, sr, blocks, seed=3, beat_guide=guide)
     m = chunks_to_motion(chunks, frames=offline.frames)
     np.testing.assert_array_equal(m.joints, offline.joints)
     np.testing.assert_array_equal(m.codes_up, offline.codes_up)

@@ -108,9 +108,11 @@ def test_feature_cache_key_ignores_fields_at_their_old_default():
 @pytest.mark.slow
 def test_tiny_end_to_end_stage1_stage2_generate(tmp_path):
     """Both stages learn (against what an untrained model scores) and the bundle dances a
-    held-out song of the corpus; the Beat Align Scores of that dance and of random codes
-    through the same decoder are printed, not asserted: at this size the dance is not yet
-    aligned to the beat (README, "The default model")."""
+    held-out song of the corpus, with the session's beat guidance, nearer the beat than
+    random codes through the same decoder (mean Beat Align Score over the held-out
+    sequences: 4 songs, 2 dancers each with its own seed). Plain sampling's score is printed
+    beside it, not asserted: at this size the GPT alone does not follow the beat (README,
+    "The default model")."""
     import math
 
     from midget.audio.io import load_audio
@@ -135,16 +137,21 @@ def test_tiny_end_to_end_stage1_stage2_generate(tmp_path):
     assert r["ce_up"] < 0.7 * k and r["ce_down"] < 0.7 * k
 
     bundle = load_bundle(r["bundle"])
-    name = ds.names("test")[0]
-    seq = ds.load(name, require_music=True)
-    audio, sr = load_audio(seq.music_path)
-    motion = generate(bundle, audio, sr, seed=0)
-    assert motion.frames == math.ceil(len(audio) / sr * 60) and np.isfinite(motion.joints).all()
-    beats = clip_to_motion(load_beats_json(seq.beats_path), motion.frames)
-    rnd = random_code_dances(bundle, {name: motion.frames})[name]
-    ba_gen = beat_align_score(beats, motion_beats(motion.joints))
-    ba_rnd = beat_align_score(beats, motion_beats(rnd))
+    ba = {"guided": [], "plain": [], "random": [], "real": []}
+    for i, name in enumerate(ds.names("test") + ds.names("val")):
+        seq = ds.load(name, require_music=True)
+        audio, sr = load_audio(seq.music_path)
+        motion = generate(bundle, audio, sr, seed=i)
+        assert motion.frames == math.ceil(len(audio) / sr * 60) and np.isfinite(motion.joints).all()
+        beats = clip_to_motion(load_beats_json(seq.beats_path), motion.frames)
+        plain = generate(bundle, audio, sr, seed=i, beat_guide=0).joints
+        rnd = random_code_dances(bundle, {name: motion.frames})[name]
+        for row, joints in (("guided", motion.joints), ("plain", plain), ("random", rnd),
+                            ("real", seq.joints[:motion.frames])):
+            ba[row].append(beat_align_score(beats, motion_beats(joints)))
+    ba = {row: float(np.mean(v)) for row, v in ba.items()} | {"n": len(ba["real"])}
     print(f"tiny end to end: val MPJPE {vq['mpjpe_mm']:.1f} mm (mean pose {mean_pose_mm:.1f} mm), val CE "
-          f"{r['ce_up']:.2f}/{r['ce_down']:.2f} (uniform {k:.2f}); on {name}: BA generated {ba_gen:.3f}, "
-          f"random codes {ba_rnd:.3f}, "
-          f"ground truth {beat_align_score(beats, motion_beats(seq.joints[:motion.frames])):.3f}")
+          f"{r['ce_up']:.2f}/{r['ce_down']:.2f} (uniform {k:.2f}); BA over {ba['n']} held-out sequences: generated "
+          f"{ba['guided']:.3f} (plain sampling {ba['plain']:.3f}), random codes {ba['random']:.3f}, "
+          f"ground truth {ba['real']:.3f}")
+    assert ba["guided"] > ba["random"]

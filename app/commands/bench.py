@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 
+from app.commands.generate import add_beat_guide_arg, check_beat_guide
 from midget.device import add_device_arg
 from midget.errors import MidgetError
 
@@ -51,7 +52,8 @@ def _render(args) -> int:
 def _gpt(args) -> int:
     from midget.models.bench import bench_gpt
 
-    bench_gpt(presets=args.presets, threads=args.threads, device=args.device, dancers=args.dancers)
+    bench_gpt(presets=args.presets, threads=args.threads, device=args.device, dancers=args.dancers,
+              guide=args.beat_guide)
     return 0
 
 
@@ -166,6 +168,7 @@ def register(sub) -> None:
     p.add_argument("--dancers", default="1", metavar="LIST",
                    help="batches of dancers for the gpt target, e.g. 1,64 (default 1); the table says "
                         "how many dancers a step serves within the budget")
+    add_beat_guide_arg(p)
     p.add_argument("--train-steps", type=int, default=40,
                    help="optimiser steps a stage for the train target (default 40)")
     p.add_argument("--compile", action="store_true", help="train target: torch.compile the training step")
@@ -192,6 +195,7 @@ def run(args) -> int:
         raise MidgetError(f"--dancers: each batch must be 1 to 4096, got {args.dancers}")
     if args.train_steps < 20:
         raise MidgetError(f"--train-steps must be at least 20 (two log intervals), got {args.train_steps}")
+    check_beat_guide(args)
     args.device = resolve_device(args.device)
     names = [n for n in TARGETS if n != "train"] if args.target == "all" else [args.target]
     rc = 0

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from app.commands.generate import add_beat_guide_arg, check_beat_guide
 from midget.device import add_device_arg
 from midget.errors import MidgetError
 from midget.metrics.kinetic import ENERGY_MODES
@@ -49,6 +50,7 @@ def register(sub) -> None:
     p.add_argument("--shifts", type=int, default=0, metavar="N",
                    help="also print each row's BA with the dances moved -N..+N frames against the "
                         "music: a dance that follows the beat peaks at 0, one that does not is flat")
+    add_beat_guide_arg(p)
     p.set_defaults(func=run)
 
 
@@ -72,10 +74,16 @@ def _shipped_name(spec: str, path: Path) -> bool:
             and not any(p.suffix.lower() in MOTION_EXTS for p in path.iterdir()))
 
 
-def generate_from_bundle(spec: str, real, device="cpu") -> dict:
+def _names_bundle(spec: str) -> bool:
+    """--generated names a model bundle (directory or shipped name), not a directory of motions."""
+    path = Path(spec)
+    return _is_bundle(path) or not path.exists() or _shipped_name(spec, path)
+
+
+def generate_from_bundle(spec: str, real, device="cpu", beat_guide: int | None = None) -> dict:
     """Generate a dance for the song of every sequence of the evaluated split with the
-    model bundle `spec` (a bundle directory or name), seed k for the k-th sequence;
-    returns name -> joints (60 fps, y-up)."""
+    model bundle `spec` (a bundle directory or name), seed k for the k-th sequence, beat
+    guidance `beat_guide` (default: the session's); returns name -> joints (60 fps, y-up)."""
     try:
         from midget.bundle import load_bundle
         from midget.generate import dances_for_split
@@ -84,15 +92,17 @@ def generate_from_bundle(spec: str, real, device="cpu") -> dict:
             "no such directory of motions; as a bundle name, generating"
         raise MidgetError(f"{spec}: {what} needs midget.bundle and midget.generate ({exc})") from None
 
-    return dances_for_split(load_bundle(spec, device=device), real, _progress("generating"), label=spec)
+    from midget.config import BEAT_GUIDE
+    return dances_for_split(load_bundle(spec, device=device), real, _progress("generating"), label=spec,
+                            beat_guide=BEAT_GUIDE if beat_guide is None else beat_guide)
 
 
 def _generated(args, real) -> dict:
     from midget.metrics.sources import load_motion_dir
 
     path = Path(args.generated)
-    if _is_bundle(path) or not path.exists() or _shipped_name(args.generated, path):
-        return generate_from_bundle(args.generated, real, args.device)
+    if _names_bundle(args.generated):
+        return generate_from_bundle(args.generated, real, args.device, args.beat_guide)
     if not path.is_dir():
         raise MidgetError(f"{path}: expected a directory of motion files or a model bundle")
     return load_motion_dir(path, args.up, args.fps)
@@ -159,6 +169,7 @@ def run(args) -> int:
     from midget.device import resolve_device
 
     args.device = resolve_device(args.device)
+    check_beat_guide(args)
     if args.shifts < 0:
         raise MidgetError(f"--shifts must be 0 (off) or more, got {args.shifts}")
     if args.fps is not None and args.fps <= 0:
@@ -167,19 +178,19 @@ def run(args) -> int:
         raise MidgetError("--baselines needs --real aistpp:PATH (its train split is the retrieval pool)")
     real = open_real(args.real, args.split, args.up, args.fps, progress=_progress("real"))
     generated = _generated(args, real)
-    g = Path(args.generated)
-    if args.baselines and not (_is_bundle(g) or not g.exists() or _shipped_name(args.generated, g)):
+    from_bundle = _names_bundle(args.generated)
+    if args.baselines and not from_bundle:
         raise MidgetError(f"{args.generated}: --baselines needs a model bundle (its decoder makes the random-code row)")
     label = f"Generated ({Path(args.generated).name})"
     report = evaluate_against(generated, real, energy=args.energy, with_beats=not args.skip_beats,
                               label=label)
     baselines = baseline_rows(args.generated, real, generated, args.device) if args.baselines else {}
     if baselines:
-        for label, dances in baselines.items():
+        for row, dances in baselines.items():
             extra = evaluate_against(dances, real, energy=args.energy, with_beats=not args.skip_beats,
-                                     label=label)
-            report.rows[label] = extra.rows[label]
-            report.per_sequence += [r for r in extra.per_sequence if r["row"] == label]
+                                     label=row)
+            report.rows[row] = extra.rows[row]
+            report.per_sequence += [r for r in extra.per_sequence if r["row"] == row]
     print(report.table())
     if args.shifts:
         rows = {"Ground Truth": {n: real.reference[n] for n in real.split_names}, label: generated, **baselines}
@@ -188,7 +199,7 @@ def run(args) -> int:
     split = args.split if args.real.startswith("aistpp:") else "every file"
     print(f"reference: {report.n_reference} real sequences from {args.real}; ground truth: "
           f"{report.settings['split_size']} ({split}); generated: {len(generated)}; "
-          f"energy: {args.energy}")
+          f"energy: {args.energy}" + (f"; beat guide {args.beat_guide}" if from_bundle else ""))
     if missing:
         print(f"no music beats for {len(missing)} generated: {', '.join(missing[:5])}"
               + (" ..." if len(missing) > 5 else ""))

@@ -8,6 +8,19 @@ from midget.device import add_device_arg
 from midget.errors import MidgetError
 
 
+def add_beat_guide_arg(p) -> None:
+    from midget.config import BEAT_GUIDE
+    p.add_argument("--beat-guide", type=int, default=BEAT_GUIDE, metavar="K",
+                   help=f"draw K code pairs a step and keep the one whose motion slows down on the "
+                        f"beats and moves between them (default {BEAT_GUIDE}; 0 or 1: plain sampling; "
+                        f"no effect at temperature 0)")
+
+
+def check_beat_guide(args) -> None:
+    if not 0 <= args.beat_guide <= 256:
+        raise MidgetError(f"--beat-guide must be 0 to 256, got {args.beat_guide}")
+
+
 def add_generation_args(p) -> None:
     """Options shared by generate, render and live."""
     p.add_argument("--bundle", default="default", help="model: a shipped name or a bundle directory (default: default)")
@@ -15,6 +28,7 @@ def add_generation_args(p) -> None:
     p.add_argument("--temperature", type=float, default=1.0, help="sampling temperature (0 = greedy)")
     p.add_argument("--top-k", type=int, default=None, help="sample only among the k most likely codes")
     p.add_argument("--dancers", type=int, default=1, help="number of dancers (one batched model call)")
+    add_beat_guide_arg(p)
     p.add_argument("--threads", type=int, default=1,
                    help="CPU threads for the model (default 1: a generation step is small, and the "
                         "other cores stay free for audio, drawing and encoding)")
@@ -32,6 +46,7 @@ def check_generation_args(args) -> None:
         raise MidgetError(f"--temperature must be 0 or more, got {args.temperature}")
     if args.top_k is not None and args.top_k < 1:
         raise MidgetError(f"--top-k must be at least 1, got {args.top_k}")
+    check_beat_guide(args)
     if not 1 <= args.dancers <= 64:
         raise MidgetError(f"--dancers must be 1 to 64, got {args.dancers}")
     if args.threads < 1:
@@ -68,7 +83,7 @@ def run(args) -> int:
         raise MidgetError(f"{out.parent}: output directory does not exist")
     bundle = load_bundle(args.bundle, device=args.device, precision=args.precision)
     motion = generate(bundle, args.song, seed=args.seed, temperature=args.temperature,
-                      top_k=args.top_k, dancers=args.dancers)
+                      top_k=args.top_k, dancers=args.dancers, beat_guide=args.beat_guide)
     if args.dancers == 1 or out.suffix.lower() == ".npz":
         paths = [save_motion(out, motion)]
     else:

@@ -3,7 +3,9 @@
 One step is what the live engine does for every new 8-frame chunk (133.3 ms of audio):
 the frontend turns 8 hops of audio into 8 feature frames, the music extractor steps once,
 the GPT steps once (greedy codes), and the VQ-VAE decoder turns the code pair into 8
-frames of joints. The same step is timed two ways, interleaved in one run so both see the
+frames of joints; with beat guidance (`guide` K > 1, the session's default, see
+midget/beatguide.py) it decodes K candidate pairs per dancer in one batch and keeps the
+best-scored one, which is what the decode column then costs. The same step is timed two ways, interleaved in one run so both see the
 same machine load:
 
 - cache: `CrossCondGPT.step` on the KV cache (constant cost per step);
@@ -37,6 +39,7 @@ import numpy as np
 import torch
 
 from midget.audio.features import MusicFrontend
+from midget.beatguide import BEAT_GUIDE, chunk_scores, near_beats
 from midget.config import CODE_FRAMES, ModelConfig, preset
 from midget.device import describe, synchronize
 from midget.models.gpt import CrossCondGPT, count_parameters
@@ -54,13 +57,16 @@ class _Pipeline:
     vq_state: object
     up: torch.Tensor
     down: torch.Tensor
+    last: np.ndarray        # (B, 24, 3) the newest decoded frame (beat guidance scores from it)
 
 
 class StepBench:
     """The models of one preset and the two ways of taking a step."""
 
-    def __init__(self, cfg: ModelConfig, seed: int = 0, device: str | torch.device = "cpu"):
+    def __init__(self, cfg: ModelConfig, seed: int = 0, device: str | torch.device = "cpu",
+                 guide: int = BEAT_GUIDE):
         torch.manual_seed(seed)
+        self.guide = guide
         self.cfg, self.device = cfg, torch.device(device)
         self.in_dim = MusicFrontend(cfg.features).dim
         self.vq = MotionVQVAE(cfg.vqvae).eval().to(self.device)
@@ -76,7 +82,8 @@ class StepBench:
             music_state=self.music.init_state(1, device=dev),
             vq_state=self.vq.decoder_state(dancers),
             up=torch.full((dancers,), g.start_up, device=dev),
-            down=torch.full((dancers,), g.start_down, device=dev))
+            down=torch.full((dancers,), g.start_down, device=dev),
+            last=np.zeros((dancers, 24, 3), np.float32))
 
     def audio_block(self) -> np.ndarray:
         """8 hops of noisy audio at the internal rate (content does not change the cost)."""
@@ -101,11 +108,24 @@ class StepBench:
         p.up, p.down = logits_up.argmax(-1), logits_down.argmax(-1)      # (B,) greedy, as the paper
         synchronize(dev)
         t3 = time.perf_counter()
-        self.vq.decode_step(p.vq_state, p.up, p.down)                    # (B, 8, 24, 3)
+        self.decode(p)
         synchronize(dev)
         t4 = time.perf_counter()
         return {"features": t1 - t0, "music": t2 - t1, "gpt": t3 - t2, "decode": t4 - t3,
                 "total": t4 - t0}
+
+    def decode(self, p: _Pipeline) -> None:
+        """The step's decode: the code pair, or with guidance K candidates a dancer and the choice."""
+        if self.guide <= 1:
+            p.last = self.vq.decode_step(p.vq_state, p.up, p.down)[0][:, -1].float().cpu().numpy()
+            return
+        B, k = p.up.shape[0], self.guide
+        frames, state = self.vq.decode_step(p.vq_state.repeat(k), p.up.repeat_interleave(k),
+                                            p.down.repeat_interleave(k))               # (B k, 8, 24, 3)
+        frames = frames.float().cpu().numpy().reshape(B, k, *frames.shape[1:])
+        best = chunk_scores(p.last, frames, near_beats(np.arange(CODE_FRAMES), np.array([3.0]))).argmax(1)
+        p.vq_state = state.select(torch.as_tensor(np.arange(B) * k + best, device=self.device))
+        p.last = frames[np.arange(B), best, -1]
 
     def cached(self, dancers: int = 1):
         cache = self.gpt.init_cache(dancers)
@@ -150,9 +170,9 @@ def _pct(xs: list[float], q: float) -> float:
 
 
 def bench_preset(name: str, steps: int = 200, recompute_steps: int = 40,
-                 device: str | torch.device = "cpu", dancers: int = 1) -> dict:
+                 device: str | torch.device = "cpu", dancers: int = 1, guide: int = BEAT_GUIDE) -> dict:
     """Time `steps` cached steps and `recompute_steps` recomputed ones, interleaved."""
-    b = StepBench(preset(name), device=device)
+    b = StepBench(preset(name), device=device, guide=guide)
     W = b.gpt.cfg.context
     with torch.inference_mode():
         pc, pr = b.new_pipeline(dancers), b.new_pipeline(dancers)
@@ -175,7 +195,7 @@ def bench_preset(name: str, steps: int = 200, recompute_steps: int = 40,
                 for k, v in b.step(pr, recompute, audio).items():
                     times_r[k].append(v)
     row = {"preset": name, "gpt_params": count_parameters(b.gpt), "context": W,
-           "steps": steps, "recompute_steps": recompute_steps, "dancers": dancers,
+           "steps": steps, "recompute_steps": recompute_steps, "dancers": dancers, "guide": guide,
            "device": describe(b.device), "weights_mb": streamed_bytes(b) / 1e6}
     for part in ("features", "music", "gpt", "decode"):
         row[f"{part}_p50"] = _pct(times_c[part], 50)
@@ -191,7 +211,9 @@ def bench_preset(name: str, steps: int = 200, recompute_steps: int = 40,
 def format_table(rows: list[dict], threads: int, load: tuple[float, float],
                  bandwidth: float | None = None) -> str:
     device = rows[0]["device"] if rows else "cpu"
-    head = (f"one step = features for 8 frames + music extractor + GPT step + decode; "
+    guide = rows[0]["guide"] if rows else 0
+    decode = f"decode of {guide} beat-guided candidates a dancer" if guide > 1 else "decode"
+    head = (f"one step = features for 8 frames + music extractor + GPT step + {decode}; "
             f"budget {BUDGET_MS:.1f} ms; models on {device}, torch threads {threads} on "
             f"{os.cpu_count()} CPUs (1-min load {load[0]:.1f} before, {load[1]:.1f} after); times in ms")
     cols = ["preset", "GPT params", "dancers", "cache p50", "cache p99", "recompute p50", "recompute p99",
@@ -222,13 +244,13 @@ def format_table(rows: list[dict], threads: int, load: tuple[float, float],
 
 def bench_gpt(presets=("tiny", "small", "paper"), steps: int = 200, recompute_steps: int = 40,
               threads: int = 2, file=None, device: str | torch.device = "cpu",
-              dancers=(1,)) -> list[dict]:
+              dancers=(1,), guide: int = BEAT_GUIDE) -> list[dict]:
     """Time one live step for each preset and batch of dancers; prints a table and returns its rows."""
     file = file or sys.stdout
     before, load0 = torch.get_num_threads(), os.getloadavg()[0]
     torch.set_num_threads(threads)
     try:
-        rows = [bench_preset(name, steps, recompute_steps, device, n) for name in presets for n in dancers]
+        rows = [bench_preset(name, steps, recompute_steps, device, n, guide) for name in presets for n in dancers]
         bandwidth = read_bandwidth() if torch.device(device).type == "cpu" else None
     finally:
         torch.set_num_threads(before)

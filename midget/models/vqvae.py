@@ -178,6 +178,16 @@ class DecoderState:
     decoder: StackedDecoder | None = None
     held: list = field(default_factory=list)
 
+    def repeat(self, k: int) -> "DecoderState":
+        """Each stream's state k times in a row: (B,) streams -> (B k,), stream b at b k .. b k + k - 1."""
+        return DecoderState(self.root_xz.repeat_interleave(k, 0), self.steps, self.decoder,
+                            [None if h is None else h.repeat_interleave(k, 1) for h in self.held])
+
+    def select(self, rows: torch.Tensor) -> "DecoderState":
+        """The states of the given streams (rows (B',) indices), in that order."""
+        return DecoderState(self.root_xz[rows], self.steps, self.decoder,
+                            [None if h is None else h[:, rows] for h in self.held])
+
 
 @dataclass
 class VQOutput:

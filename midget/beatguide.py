@@ -1,0 +1,107 @@
+"""Beat guidance: choose, among a few sampled code pairs, the one whose motion marks the beat.
+
+The GPT alone does not keep its dance on the beat (README, "The default model"): its
+one-step codes decode to kinetic beats that are no closer to the music's beats than those
+of random codes. The Beat Align Score (facts.md §4) counts a music beat as danced when the
+body's speed has a local minimum near it. So at every step the session can draw K code
+pairs per dancer from the GPT's own distribution (temperature, top-k), decode all of them
+in one batched decoder call, and keep the pair whose 8 new frames slow down near the beats
+and move between them:
+
+    speed[f]  = mean_j |p[f, j] - p[f - 1, j]|         (metres per frame, f in the chunk)
+    near[f]   = max_b exp(-(f - b)^2 / (2 sigma^2))     (b: the beats around the chunk)
+    score     = sum_f speed[f] (1 - (1 + NEAR_PENALTY) near[f])
+
+so a frame far from every beat adds its speed and a frame on a beat subtracts
+NEAR_PENALTY times its speed. Without beats nearby the score prefers the pair that moves
+most, which keeps the contrast between beats and the moves between them. Ties keep the
+first draw.
+
+The beats come from the causal frontend: its beat flags so far (`BeatClock.note`) and,
+beyond the audio heard, the next beats one period apart from the last flag (the tempo
+column's period), as long as the flags are current (the last one at most 1.5 periods
+ago: after the music stops, nothing is predicted). With lookahead 0 a chunk plays while
+its audio arrives, so its beats are predicted; with lookahead 1 they have been heard.
+Everything is computed from past audio, so guided streaming equals guided offline.
+"""
+
+from __future__ import annotations
+
+import bisect
+
+import numpy as np
+
+from midget.audio.features import BEAT_FLAG, FeatureConfig, bpm_of, column
+from midget.config import BEAT_GUIDE  # noqa: F401  (the default K, re-exported)
+
+SIGMA = 4.0            # frames: how far from a beat a frame counts as on it
+NEAR_PENALTY = 3.0     # a frame on a beat costs this many times its speed
+REACH = 12             # frames: beats this far outside a chunk still shape its score
+CURRENT = 1.5          # periods: flags older than this stop the prediction
+LONGEST_PERIOD = 120   # frames: a period longer than any the frontend reports (30 BPM)
+
+
+class BeatClock:
+    """The beats of a stream: the flags heard and, beyond, the next ones predicted.
+
+    `around` answers as of a given frame (`heard`: the frames before it), not as of
+    everything pushed so far, so a step sees the same beats however the audio was blocked.
+    """
+
+    def __init__(self, cfg: FeatureConfig):
+        self.beat_col = column(cfg, BEAT_FLAG)
+        self.tempo_col = column(cfg, "tempo")
+        self.reset()
+
+    def reset(self) -> None:
+        self.frames = 0                 # feature frames noted
+        self.beats: list[int] = []      # frames flagged as beats, ascending
+        self.bpm = np.zeros(0)          # the tempo of frames [first, frames)
+        self.first = 0
+
+    def note(self, feats: np.ndarray) -> None:
+        """Feature frames (n, D), the next n frames of the stream."""
+        self.beats.extend(self.frames + int(i) for i in np.flatnonzero(feats[:, self.beat_col] > 0.5))
+        self.bpm = np.concatenate([self.bpm, bpm_of(feats[:, self.tempo_col])])
+        self.frames += len(feats)
+
+    def forget(self, before: int) -> None:
+        """Drop what no question about frames >= `before` needs (keeps memory bounded)."""
+        keep = max(0, min(before - self.first, len(self.bpm) - 1))
+        self.bpm, self.first = self.bpm[keep:], self.first + keep
+        cut = bisect.bisect_left(self.beats, self.first - LONGEST_PERIOD * (1 + CURRENT) - REACH)
+        del self.beats[:max(0, cut - 1)]
+
+    def around(self, lo: int, hi: int, heard: int) -> np.ndarray:
+        """Beat frames in [lo, hi) as known after frames [0, heard): the flags among them,
+        then the beats predicted after the last frame heard."""
+        if not self.first < heard <= self.frames:
+            raise ValueError(f"frame {heard} is not in the clock's memory [{self.first + 1}, {self.frames}]")
+        past = self.beats[:bisect.bisect_left(self.beats, heard)]
+        flags = np.asarray([b for b in past[bisect.bisect_left(past, lo):] if b < hi], np.float64)
+        bpm = float(self.bpm[heard - 1 - self.first])
+        if not past or bpm <= 0:
+            return flags
+        period, last = 3600.0 / bpm, past[-1]
+        if heard - 1 - last > CURRENT * period:
+            return flags
+        first = last + period * max(1.0, np.ceil((heard - last) / period))   # the first beat not heard
+        ahead = np.arange(first, hi, period)
+        return np.concatenate([flags, ahead[ahead >= lo]])
+
+
+def near_beats(frames: np.ndarray, beats: np.ndarray, sigma: float = SIGMA) -> np.ndarray:
+    """How close each frame is to its nearest beat: (F,) in [0, 1], 0 without beats."""
+    if len(beats) == 0:
+        return np.zeros(len(frames))
+    d = np.asarray(frames, np.float64)[:, None] - np.asarray(beats, np.float64)[None]
+    return np.exp(-d ** 2 / (2 * sigma ** 2)).max(1)
+
+
+def chunk_scores(last: np.ndarray, chunks: np.ndarray, near: np.ndarray,
+                 penalty: float = NEAR_PENALTY) -> np.ndarray:
+    """Scores of candidate chunks: last (N, 24, 3) the frame before them, chunks (N, K, F, 24, 3),
+    near (F,) -> (N, K)."""
+    x = np.concatenate([np.repeat(last[:, None, None], chunks.shape[1], 1), chunks], 2)  # (N, K, F+1, 24, 3)
+    speed = np.linalg.norm(np.diff(x, axis=2), axis=-1).mean(-1)                          # (N, K, F)
+    return (speed * (1.0 - (1.0 + penalty) * near)).sum(-1)
