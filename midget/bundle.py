@@ -39,8 +39,12 @@ MAX_HEADER = 100_000_000            # safetensors' own limit on the JSON header 
 # First bytes of pickles: PROTO (protocol 2+), or the opcodes protocols 0/1 start with.
 PICKLE_FIRST_BYTES = (b"\x80", b"(", b"c", b"]", b"}", b"l", b"d", b"N", b"I")
 # Inference precision of the GPT (the music extractor and the decoder stay float32: they
-# are small, and the joints keep full precision). fp16 only on CUDA.
-PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
+# are small, and the joints keep full precision). fp16 only on CUDA. int8 (CPU only): the
+# linear layers of the GPT and the music extractor, and the streaming decoder's layers, get
+# int8 weights (one scale per output channel) and quantize their inputs on the fly (torch's
+# dynamic quantization, fbgemm), so a step reads a quarter of the bytes; the training-time
+# decoder stays float32. It cannot be undone on the same bundle.
+PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16, "int8": torch.qint8}
 
 
 @dataclass
@@ -72,6 +76,8 @@ class Bundle:
 
     @property
     def precision(self) -> str:
+        if any(isinstance(m, _dynamic_quantized_linear()) for m in self.gpt.modules()):
+            return "int8"
         dtype = next(self.gpt.parameters()).dtype
         return next(k for k, v in PRECISIONS.items() if v == dtype)
 
@@ -82,8 +88,35 @@ class Bundle:
         device = next(self.gpt.parameters()).device
         if precision == "fp16" and device.type != "cuda":
             raise MidgetError("--precision fp16 needs a CUDA device (use bf16 on the CPU)")
+        current = self.precision
+        if current == "int8" or precision == "int8":
+            if current != precision and current != "fp32":
+                raise MidgetError(f"--precision: a bundle in {current} cannot become {precision}; load it again")
+            if precision == "int8" and current != "int8":
+                if device.type != "cpu":
+                    raise MidgetError("--precision int8 runs on the CPU (use bf16 or fp16 on CUDA)")
+                _quantize_int8(self.gpt, self.music)
+                self.vqvae.stream_int8 = True     # the live decode step (models/stream_decoder.py)
+            return self
         self.gpt.to(PRECISIONS[precision])
         return self
+
+
+def _dynamic_quantized_linear():
+    from torch.ao.nn.quantized.dynamic import Linear
+    return Linear
+
+
+def _quantize_int8(*modules: torch.nn.Module) -> None:
+    """Every nn.Linear of the modules, in place: int8 weights per output channel, inputs
+    quantized per call (see PRECISIONS)."""
+    import warnings
+
+    from torch.ao.quantization import per_channel_dynamic_qconfig, quantize_dynamic
+    with warnings.catch_warnings():      # torch.ao.quantization announces its move to torchao
+        warnings.simplefilter("ignore")
+        for m in modules:
+            quantize_dynamic(m, {torch.nn.Linear: per_channel_dynamic_qconfig}, inplace=True)
 
 
 def build_models(cfg: ModelConfig):

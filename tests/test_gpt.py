@@ -225,3 +225,7 @@ def test_bench_prints_the_weights_a_step_streams_and_their_memory_floor(capsys):
     out = capsys.readouterr().out
     floor = expected / row["read_bandwidth"] * 1e3
     assert f"tiny {expected / 1e6:.1f} MB = {floor:.2f} ms" in out
+    # int8: one byte a weight, but the biases, LayerNorms, codebooks and 3 embedding rows stay fp32
+    [q] = bench_gpt(presets=("tiny",), steps=4, recompute_steps=2, threads=1, precision="int8")
+    assert q["gpt_params"] == row["gpt_params"] and "GPT int8" in capsys.readouterr().out
+    assert 0.25 * row["weights_mb"] < q["weights_mb"] < 0.35 * row["weights_mb"]

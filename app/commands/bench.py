@@ -53,7 +53,7 @@ def _gpt(args) -> int:
     from midget.models.bench import bench_gpt
 
     bench_gpt(presets=args.presets, threads=args.threads, device=args.device, dancers=args.dancers,
-              guide=args.beat_guide)
+              guide=args.beat_guide, precision=args.precision)
     return 0
 
 
@@ -71,7 +71,7 @@ def _precision(args) -> int:
         return 0
     audio, sr = render_song("house", 30.0, seed=0)
     ref = load_bundle(spec, device=args.device)
-    lows = ["bf16"] + (["fp16"] if args.device.type == "cuda" else [])
+    lows = ["bf16"] + (["fp16"] if args.device.type == "cuda" else ["int8"])
     print(f"GPT precision on {describe(args.device)}: greedy codes against fp32, bundle {spec}, "
           f"30 s synthetic house song (seed 0)")
     for precision in lows:
@@ -169,6 +169,8 @@ def register(sub) -> None:
                    help="batches of dancers for the gpt target, e.g. 1,64 (default 1); the table says "
                         "how many dancers a step serves within the budget")
     add_beat_guide_arg(p)
+    p.add_argument("--precision", choices=("fp32", "bf16", "fp16", "int8"), default="fp32",
+                   help="gpt target: the GPT's arithmetic (int8: GPT and extractor, CPU only)")
     p.add_argument("--train-steps", type=int, default=40,
                    help="optimiser steps a stage for the train target (default 40)")
     p.add_argument("--compile", action="store_true", help="train target: torch.compile the training step")
@@ -197,6 +199,10 @@ def run(args) -> int:
         raise MidgetError(f"--train-steps must be at least 20 (two log intervals), got {args.train_steps}")
     check_beat_guide(args)
     args.device = resolve_device(args.device)
+    if args.precision == "int8" and args.device.type != "cpu":
+        raise MidgetError("--precision int8 runs on the CPU (use bf16 or fp16 on CUDA)")
+    if args.precision == "fp16" and args.device.type != "cuda":
+        raise MidgetError("--precision fp16 needs a CUDA device (use bf16 on the CPU)")
     names = [n for n in TARGETS if n != "train"] if args.target == "all" else [args.target]
     rc = 0
     for name in names:

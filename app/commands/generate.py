@@ -33,9 +33,10 @@ def add_generation_args(p) -> None:
                    help="CPU threads for the model (default 1: a generation step is small, and the "
                         "other cores stay free for audio, drawing and encoding)")
     add_device_arg(p)
-    p.add_argument("--precision", choices=("fp32", "bf16", "fp16"), default="fp32",
+    p.add_argument("--precision", choices=("fp32", "bf16", "fp16", "int8"), default="fp32",
                    help="GPT arithmetic (default fp32; bf16 halves its memory traffic, fp16 needs "
-                        "CUDA; `midget bench precision` measures how often the codes change)")
+                        "CUDA; int8, CPU only, gives the GPT and the music extractor int8 weights; "
+                        "`midget bench precision` measures how often the codes change)")
 
 
 def check_generation_args(args) -> None:

@@ -40,10 +40,12 @@ import torch
 
 from midget.audio.features import MusicFrontend
 from midget.beatguide import BEAT_GUIDE, chunk_scores, near_beats
+from midget.bundle import PRECISIONS, _dynamic_quantized_linear, _quantize_int8
 from midget.config import CODE_FRAMES, ModelConfig, preset
 from midget.device import describe, synchronize
 from midget.models.gpt import CrossCondGPT, count_parameters
 from midget.models.music import MusicExtractor
+from midget.models.stream_decoder import StackedDecoder
 from midget.models.vqvae import MotionVQVAE
 
 BUDGET_MS = 1000.0 * CODE_FRAMES / 60.0   # one code step of audio: 133.3 ms
@@ -64,14 +66,21 @@ class StepBench:
     """The models of one preset and the two ways of taking a step."""
 
     def __init__(self, cfg: ModelConfig, seed: int = 0, device: str | torch.device = "cpu",
-                 guide: int = BEAT_GUIDE):
+                 guide: int = BEAT_GUIDE, precision: str = "fp32"):
         torch.manual_seed(seed)
-        self.guide = guide
+        self.guide, self.precision = guide, precision
         self.cfg, self.device = cfg, torch.device(device)
         self.in_dim = MusicFrontend(cfg.features).dim
         self.vq = MotionVQVAE(cfg.vqvae).eval().to(self.device)
         self.music = MusicExtractor(replace(cfg.music, in_dim=self.in_dim)).eval().to(self.device)
         self.gpt = CrossCondGPT(cfg.gpt).eval().to(self.device)
+        self.gpt_params = count_parameters(self.gpt)
+        if precision == "int8":                      # as Bundle.set_precision does
+            _quantize_int8(self.gpt, self.music)
+            self.vq.stream_int8 = True
+        elif precision != "fp32":
+            self.gpt.to(PRECISIONS[precision])
+        self.gpt_dtype = next(self.gpt.parameters()).dtype
         self.rng = np.random.default_rng(seed)
         self.hop = cfg.features.hop
 
@@ -101,7 +110,7 @@ class StepBench:
         synchronize(dev)
         t1 = time.perf_counter()
         m = self.music.step(p.music_state, feats)                        # (1, music_dim)
-        m = m.expand(p.up.shape[0], -1)                                  # (B, music_dim): one song
+        m = m.expand(p.up.shape[0], -1).to(self.gpt_dtype)              # (B, music_dim): one song
         synchronize(dev)
         t2 = time.perf_counter()
         logits_up, logits_down = gpt_step(m, p.up, p.down)
@@ -146,11 +155,23 @@ class StepBench:
         return gpt_step, window
 
 
+def _weight_bytes(module: torch.nn.Module, skip: tuple[str, ...] = ()) -> int:
+    """Bytes of a module's weights, int8-quantized linear layers (Bundle int8) included."""
+    total = sum(p.numel() * p.element_size() for n, p in module.named_parameters() if not n.startswith(skip))
+    for m in module.modules():
+        if isinstance(m, _dynamic_quantized_linear()):
+            w, bias = m.weight(), m.bias()
+            total += w.numel() * w.element_size() + (0 if bias is None else bias.numel() * bias.element_size())
+    return total
+
+
 def streamed_bytes(b: StepBench) -> int:
     """Bytes of weights one step reads: extractor, GPT without its embedding tables, decoders."""
-    gpt = [p for n, p in b.gpt.named_parameters() if not n.startswith("tok_")]
-    dec = [p for h in b.vq.halves for p in h.decoder.parameters()]
-    return sum(p.numel() * p.element_size() for p in [*b.music.parameters(), *gpt, *dec])
+    if getattr(b.vq, "stream_int8", False):     # the live decode step's own int8 layers
+        decoder = sum(_weight_bytes(lin) for L in StackedDecoder.of(b.vq).layers for lin in L.int8)
+    else:
+        decoder = sum(_weight_bytes(h.decoder) for h in b.vq.halves)
+    return _weight_bytes(b.music) + _weight_bytes(b.gpt, skip=("tok_",)) + decoder
 
 
 def read_bandwidth(mib: int = 512, repeats: int = 3) -> float:
@@ -170,9 +191,10 @@ def _pct(xs: list[float], q: float) -> float:
 
 
 def bench_preset(name: str, steps: int = 200, recompute_steps: int = 40,
-                 device: str | torch.device = "cpu", dancers: int = 1, guide: int = BEAT_GUIDE) -> dict:
+                 device: str | torch.device = "cpu", dancers: int = 1, guide: int = BEAT_GUIDE,
+                 precision: str = "fp32") -> dict:
     """Time `steps` cached steps and `recompute_steps` recomputed ones, interleaved."""
-    b = StepBench(preset(name), device=device, guide=guide)
+    b = StepBench(preset(name), device=device, guide=guide, precision=precision)
     W = b.gpt.cfg.context
     with torch.inference_mode():
         pc, pr = b.new_pipeline(dancers), b.new_pipeline(dancers)
@@ -180,7 +202,7 @@ def bench_preset(name: str, steps: int = 200, recompute_steps: int = 40,
         recompute, window = b.recompute()
         for _ in range(W + 5):                     # fill the ring: steady state from here on
             b.step(pc, cached, b.audio_block())
-        m = torch.zeros(dancers, b.gpt.cfg.music_dim, device=b.device)
+        m = torch.zeros(dancers, b.gpt.cfg.music_dim, device=b.device, dtype=b.gpt_dtype)
         for _ in range(W - 1):                     # a full window for the recompute path
             window.append((m, pc.up, pc.down))
         for _ in range(3):
@@ -194,8 +216,9 @@ def bench_preset(name: str, steps: int = 200, recompute_steps: int = 40,
             if i < recompute_steps:
                 for k, v in b.step(pr, recompute, audio).items():
                     times_r[k].append(v)
-    row = {"preset": name, "gpt_params": count_parameters(b.gpt), "context": W,
+    row = {"preset": name, "gpt_params": b.gpt_params, "context": W,
            "steps": steps, "recompute_steps": recompute_steps, "dancers": dancers, "guide": guide,
+           "precision": precision,
            "device": describe(b.device), "weights_mb": streamed_bytes(b) / 1e6}
     for part in ("features", "music", "gpt", "decode"):
         row[f"{part}_p50"] = _pct(times_c[part], 50)
@@ -213,7 +236,9 @@ def format_table(rows: list[dict], threads: int, load: tuple[float, float],
     device = rows[0]["device"] if rows else "cpu"
     guide = rows[0]["guide"] if rows else 0
     decode = f"decode of {guide} beat-guided candidates a dancer" if guide > 1 else "decode"
-    head = (f"one step = features for 8 frames + music extractor + GPT step + {decode}; "
+    precision = rows[0]["precision"] if rows else "fp32"
+    head = (f"one step = features for 8 frames + music extractor + GPT step + {decode}; GPT {precision}"
+            + (" (extractor int8 too)" if precision == "int8" else "") + "; "
             f"budget {BUDGET_MS:.1f} ms; models on {device}, torch threads {threads} on "
             f"{os.cpu_count()} CPUs (1-min load {load[0]:.1f} before, {load[1]:.1f} after); times in ms")
     cols = ["preset", "GPT params", "dancers", "cache p50", "cache p99", "recompute p50", "recompute p99",
@@ -244,13 +269,14 @@ def format_table(rows: list[dict], threads: int, load: tuple[float, float],
 
 def bench_gpt(presets=("tiny", "small", "paper"), steps: int = 200, recompute_steps: int = 40,
               threads: int = 2, file=None, device: str | torch.device = "cpu",
-              dancers=(1,), guide: int = BEAT_GUIDE) -> list[dict]:
+              dancers=(1,), guide: int = BEAT_GUIDE, precision: str = "fp32") -> list[dict]:
     """Time one live step for each preset and batch of dancers; prints a table and returns its rows."""
     file = file or sys.stdout
     before, load0 = torch.get_num_threads(), os.getloadavg()[0]
     torch.set_num_threads(threads)
     try:
-        rows = [bench_preset(name, steps, recompute_steps, device, n, guide) for name in presets for n in dancers]
+        rows = [bench_preset(name, steps, recompute_steps, device, n, guide, precision)
+                for name in presets for n in dancers]
         bandwidth = read_bandwidth() if torch.device(device).type == "cpu" else None
     finally:
         torch.set_num_threads(before)

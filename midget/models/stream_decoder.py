@@ -16,7 +16,10 @@ differ (45 and 27 values), so its weights are zero-padded to the larger and the 
 cut back. With one codebook (whole body) H is 1.
 
 `StackedDecoder.of(vq)` builds the weights from the model's decoders, and builds them
-again when a decoder parameter has changed since (moved, loaded, trained). A state
+again when a decoder parameter has changed since (moved, loaded, trained). With
+`vq.stream_int8` set (Bundle int8 precision, CPU) each layer of each half is instead an
+int8-weight linear layer (torch's dynamic quantization, one scale per output channel), a
+quarter of the bytes a step reads, at the cost of one call per half. A state
 (`start`) holds, per convolution, the last inputs its left padding needs: zeros at the
 start, exactly like the offline padding, so stepping code after code equals
 `Decoder.forward` over the whole sequence within float rounding (tests/test_vqvae.py).
@@ -38,6 +41,21 @@ class _Layer:
     dilation: int
     pad: int               # d (k - 1): the inputs held from the previous step
     c_in: int
+    int8: list | None = None   # per half, an int8 linear layer (k C_in -> C_out), when quantized
+
+
+def _int8_linears(weight: torch.Tensor, bias: torch.Tensor) -> list:
+    """(H, k C_in, C_out) weights, (H, 1, C_out) biases -> H int8 dynamic linear layers."""
+    from midget.bundle import _quantize_int8
+    halves = torch.nn.ModuleList()
+    for w, b in zip(weight, bias):
+        lin = torch.nn.Linear(w.shape[0], w.shape[1])
+        with torch.no_grad():
+            lin.weight.copy_(w.T)
+            lin.bias.copy_(b[0])
+        halves.append(lin)
+    _quantize_int8(halves)
+    return list(halves)
 
 
 def _layers(decoder):
@@ -51,16 +69,15 @@ def _layers(decoder):
     yield decoder.conv_out
 
 
-def _params_key(decoders) -> tuple:
-    return tuple((p.data_ptr(), p._version, p.dtype, p.device)
-                 for d in decoders for p in d.parameters())
+def _params_key(decoders, int8: bool = False) -> tuple:
+    return (int8, *((p.data_ptr(), p._version, p.dtype, p.device) for d in decoders for p in d.parameters()))
 
 
 class StackedDecoder:
     """Every half's streaming decoder in one; see the module docstring."""
 
-    def __init__(self, decoders: list):
-        self.key = _params_key(decoders)
+    def __init__(self, decoders: list, int8: bool = False):
+        self.key = _params_key(decoders, int8)
         self.outs = [d.conv_out.out_channels for d in decoders]   # 45, 27 (or 72)
         self.depth = len(decoders[0].stages[0]["res"].blocks)
         self.stages = len(decoders[0].stages)
@@ -72,15 +89,17 @@ class StackedDecoder:
                                    (0, c_out - c.out_channels)) for c in convs])     # (H, k C_in, C_out)
             b = torch.stack([F.pad(c.bias.detach(), (0, c_out - c.out_channels)) for c in convs])
             self.layers.append(_Layer(w.contiguous(), b[:, None].contiguous(), k, dil,
-                                      dil * (k - 1), convs[0].in_channels))
+                                      dil * (k - 1), convs[0].in_channels,
+                                      _int8_linears(w, b[:, None]) if int8 else None))
 
     @classmethod
     def of(cls, vq) -> "StackedDecoder":
         """The stacked decoder of `vq` (cached on it while its decoders' weights stay the same)."""
         decoders = [h.decoder for h in vq.halves]
+        int8 = getattr(vq, "stream_int8", False)
         cached = getattr(vq, "_stacked_decoder", None)
-        if cached is None or cached.key != _params_key(decoders):
-            cached = cls(decoders)
+        if cached is None or cached.key != _params_key(decoders, int8):
+            cached = cls(decoders, int8)
             vq._stacked_decoder = cached
         return cached
 
@@ -97,6 +116,8 @@ class StackedDecoder:
         H, B, n = x.shape[0], x.shape[1], x.shape[2] - L.pad
         taps = x if L.kernel == 1 else torch.cat(
             [x[:, :, j * L.dilation: j * L.dilation + n] for j in range(L.kernel)], -1)  # (H, B, n, k C)
+        if L.int8:
+            return torch.stack([lin(taps[h].reshape(B * n, -1)) for h, lin in enumerate(L.int8)]).view(H, B, n, -1)
         return torch.baddbmm(L.bias, taps.reshape(H, B * n, -1), L.weight).view(H, B, n, -1)
 
     def step(self, held: list, q: torch.Tensor) -> list[torch.Tensor]:
