@@ -314,7 +314,8 @@ def as_bundle(run: Run) -> Bundle:
 
 @torch.no_grad()
 def validate(run: Run, songs: int = VAL_SONGS, seconds: float = VAL_SECONDS) -> dict:
-    """Teacher-forced CE / accuracy on val windows; BA of free-running dances of val songs."""
+    """Teacher-forced CE / accuracy on val windows; BA of free-running dances of val songs,
+    sampled plainly (no beat guidance): what training changes is the GPT itself."""
     from midget.audio.io import load_audio
     from midget.data.aistpp import AISTDataset
     from midget.generate import generate
@@ -339,7 +340,7 @@ def validate(run: Run, songs: int = VAL_SONGS, seconds: float = VAL_SECONDS) -> 
     for name in ds.names("val")[:songs]:
         seq = ds.load(name, require_music=True)
         audio, sr = load_audio(seq.music_path)
-        motion = generate(bundle, audio[: int(seconds * sr)], sr, seed=0)
+        motion = generate(bundle, audio[: int(seconds * sr)], sr, seed=0, beat_guide=0)
         if seq.beats_path is not None:
             music = load_beats_json(seq.beats_path)
         else:  # what the frontend hears
