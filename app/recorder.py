@@ -259,7 +259,8 @@ class Recorder:
         return {"format": FORMAT, "version": __version__,
                 "started": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
                 "bundle": eng.bundle.name, "seed": sess.seed, "temperature": sess.temperature,
-                "top_k": sess.top_k, "beat_guide": sess.beat_guide, "dancers": sess.n, "lookahead_codes": sess.lookahead,
+                "top_k": sess.top_k, "beat_guide": sess.beat_guide, "dancers": sess.n,
+                "lookahead_codes": sess.lookahead,
                 "samplerate": int(eng.source.samplerate), "fps": FPS, "settings": self.settings}
 
     def start(self) -> "Recorder":
