@@ -5,6 +5,7 @@ import numpy as np
 from app.cli import main
 from conftest import tiny_bundle
 from midget.bundle import save_bundle
+from midget.config import BEAT_GUIDE
 from midget.data.synthetic import generate_corpus
 
 
@@ -15,7 +16,7 @@ def test_eval_generates_from_a_bundle_for_every_test_song(tmp_path, capsys):
     assert main(["eval", "--generated", str(bundle), "--real", f"aistpp:{corpus}", "--split", "test",
                  "--json", str(out), "--shifts", "6", "--baselines"]) == 0
     table = capsys.readouterr().out
-    assert "Ground Truth" in table and "Generated" in table and "beat guide 8" in table
+    assert "Ground Truth" in table and "Generated" in table and f"beat guide {BEAT_GUIDE}" in table
     # the shift table: 13 shifts -6..6; the real dances peak at 0 (their stops are on the beat)
     head, = [ln for ln in table.splitlines() if ln.startswith("s ")]
     assert head.split()[1:] == [f"{s:+d}" for s in range(-6, 7)]
