@@ -13,6 +13,8 @@ import time
 
 import numpy as np
 
+from midget.config import BEAT_GUIDE
+
 
 def random_bundle(preset_name: str):
     """A bundle of the preset with random weights: timing does not depend on the weights."""
@@ -36,7 +38,8 @@ def random_bundle(preset_name: str):
     return Bundle(cfg, vq, music, gpt, stats).eval()
 
 
-def bench_live(bundle, seconds: float = 60.0, blocksize: int = 256, sr: int = 48000) -> dict:
+def bench_live(bundle, seconds: float = 60.0, blocksize: int = 256, sr: int = 48000,
+               beat_guide: int = BEAT_GUIDE) -> dict:
     from app.audio_input import ArraySource
     from app.engine import Engine
     from midget.audio.io import resample
@@ -45,7 +48,7 @@ def bench_live(bundle, seconds: float = 60.0, blocksize: int = 256, sr: int = 48
     audio, song_sr = render_song("house", seconds, seed=0)
     audio = resample(audio, song_sr, sr)
     src = ArraySource(audio, sr, playback=False, blocksize=blocksize)
-    eng = Engine(bundle, src)
+    eng = Engine(bundle, src, beat_guide=beat_guide)
     trail = []
     eng.start()
     try:

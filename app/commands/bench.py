@@ -123,8 +123,8 @@ def _live(args) -> int:
     seconds = args.seconds
     print(f"live engine: {seconds:g} s of a synthetic song fed in real time (48 kHz, 256-sample blocks), "
           f"model {what} on {describe(args.device)}, lookahead {bundle.cfg.gpt.lookahead_codes}, "
-          f"{args.threads} thread(s)")
-    r = bench_live(bundle, seconds)
+          f"{args.threads} thread(s), beat guide {args.beat_guide}")
+    r = bench_live(bundle, seconds, beat_guide=args.beat_guide)
     if args.json:
         print(json.dumps(r))
         return 0
@@ -145,7 +145,7 @@ TARGETS = {
     "live": ("the live engine in real time on a file source: latency, step time, load", _live),
     "train": ("training throughput (windows/s) of both stages through the training loops "
               "(--presets, --train-steps, --compile)", _train),
-    "precision": ("bf16 (and fp16 on CUDA) GPT steps: agreement of greedy codes with fp32 on a "
+    "precision": ("bf16 and int8 (fp16 on CUDA) GPT steps: agreement of greedy codes with fp32 on a "
                   "reference song", _precision),
     "render": ("preview frames per second at 1280x720, 1 and 4 dancers, headless", _render),
 }
