@@ -160,13 +160,15 @@ def train_variant(v: Variant, lookahead: int, ctx: dict) -> tuple[Path, float | 
 
 
 def evaluate_variant(v: Variant, lookahead: int, bundle_dir: Path, real, progress) -> dict:
-    """Generate for every song of the split and score it as `midget eval` does."""
+    """Generate for every song of the split and score it as `midget eval --beat-guide 0` does:
+    plain sampling, so the table compares the models, not the sampler."""
     from midget.bundle import load_bundle
     from midget.generate import dances_for_split
     from midget.metrics.sources import evaluate_against
 
     t0 = time.perf_counter()
-    generated = dances_for_split(load_bundle(bundle_dir), real, progress, label=f"{v.name}-la{lookahead}")
+    generated = dances_for_split(load_bundle(bundle_dir), real, progress, label=f"{v.name}-la{lookahead}",
+                                 beat_guide=0)
     report = evaluate_against(generated, real, label=v.label)
     (bundle_dir.parent / "eval.json").write_text(report.dumps() + "\n")
     js = report.to_json()["rows"]
