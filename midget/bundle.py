@@ -38,8 +38,9 @@ PARTS = ("vqvae", "music", "gpt")
 MAX_HEADER = 100_000_000            # safetensors' own limit on the JSON header (bytes)
 # First bytes of pickles: PROTO (protocol 2+), or the opcodes protocols 0/1 start with.
 PICKLE_FIRST_BYTES = (b"\x80", b"(", b"c", b"]", b"}", b"l", b"d", b"N", b"I")
-# Inference precision of the GPT (the music extractor and the decoder stay float32: they
-# are small, and the joints keep full precision). fp16 only on CUDA. int8 (CPU only): the
+# Inference precision. bf16 and fp16 change only the GPT (the music extractor and the
+# decoder stay float32: they are small, and the joints keep full precision); fp16 only on
+# CUDA. int8 (CPU only, for the larger presets' memory traffic): the
 # linear layers of the GPT and the music extractor, and the streaming decoder's layers, get
 # int8 weights (one scale per output channel) and quantize their inputs on the fly (torch's
 # dynamic quantization, fbgemm), so a step reads a quarter of the bytes; the training-time
