@@ -30,6 +30,7 @@ from __future__ import annotations
 import bisect
 
 import numpy as np
+import torch
 
 from midget.audio.features import BEAT_FLAG, FeatureConfig, bpm_of, column
 from midget.config import BEAT_GUIDE  # noqa: F401  (the default K, re-exported)
@@ -105,3 +106,19 @@ def chunk_scores(last: np.ndarray, chunks: np.ndarray, near: np.ndarray,
     x = np.concatenate([np.repeat(last[:, None, None], chunks.shape[1], 1), chunks], 2)  # (N, K, F+1, 24, 3)
     speed = np.linalg.norm(np.diff(x, axis=2), axis=-1).mean(-1)                          # (N, K, F)
     return (speed * (1.0 - (1.0 + penalty) * near)).sum(-1)
+
+
+def guided_decode(vqvae, state, up: torch.Tensor, down: torch.Tensor | None, last: np.ndarray,
+                  near: np.ndarray):
+    """Decode K drawn code pairs per stream in one batch and keep each stream's best.
+
+    up, down (N, K) codes (down None with one codebook), `state` the decoder state of the N
+    streams, `last` (N, 24, 3) their newest frames, `near` (8,) the chunk's closeness to the
+    beats. Returns (the chosen streams' decoder state, their joints (N, 8, 24, 3), best (N,))."""
+    n, k = up.shape
+    frames, cand = vqvae.decode_step(state.repeat(k), up.reshape(-1),
+                                     None if down is None else down.reshape(-1))   # (N K, 8, 24, 3)
+    frames = frames.float().cpu().numpy().reshape(n, k, *frames.shape[1:])        # (N, K, 8, 24, 3)
+    best = chunk_scores(last, frames, near).argmax(1)                              # (N,)
+    rows = torch.as_tensor(np.arange(n) * k + best, device=up.device)
+    return cand.select(rows), frames[np.arange(n), best], best

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import torch
 from safetensors import SafetensorError
+from torch.ao.nn.quantized.dynamic import Linear as Int8Linear   # what quantize_int8 makes of nn.Linear
 from safetensors.torch import load_file, save_file
 
 from midget import __version__
@@ -77,7 +78,7 @@ class Bundle:
 
     @property
     def precision(self) -> str:
-        if any(isinstance(m, _dynamic_quantized_linear()) for m in self.gpt.modules()):
+        if any(isinstance(m, Int8Linear) for m in self.gpt.modules()):
             return "int8"
         dtype = next(self.gpt.parameters()).dtype
         return next(k for k, v in PRECISIONS.items() if v == dtype)
@@ -96,19 +97,14 @@ class Bundle:
             if precision == "int8" and current != "int8":
                 if device.type != "cpu":
                     raise MidgetError("--precision int8 runs on the CPU (use bf16 or fp16 on CUDA)")
-                _quantize_int8(self.gpt, self.music)
+                quantize_int8(self.gpt, self.music)
                 self.vqvae.stream_int8 = True     # the live decode step (models/stream_decoder.py)
             return self
         self.gpt.to(PRECISIONS[precision])
         return self
 
 
-def _dynamic_quantized_linear():
-    from torch.ao.nn.quantized.dynamic import Linear
-    return Linear
-
-
-def _quantize_int8(*modules: torch.nn.Module) -> None:
+def quantize_int8(*modules: torch.nn.Module) -> None:
     """Every nn.Linear of the modules, in place: int8 weights per output channel, inputs
     quantized per call (see PRECISIONS)."""
     import warnings

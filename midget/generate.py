@@ -43,7 +43,7 @@ import torch
 
 from midget import skeleton as sk
 from midget.audio.features import MusicFrontend
-from midget.beatguide import BEAT_GUIDE, REACH, BeatClock, chunk_scores, near_beats
+from midget.beatguide import BEAT_GUIDE, REACH, BeatClock, guided_decode, near_beats
 from midget.bundle import Bundle
 from midget.config import CODE_FRAMES
 from midget.errors import MidgetError
@@ -174,21 +174,16 @@ class DanceSession:
     def _guided(self, logits_up: torch.Tensor, logits_down: torch.Tensor | None) -> PoseChunk:
         """Draw `beat_guide` code pairs per dancer, decode them all, keep each dancer's best
         (midget/beatguide.py)."""
-        n, k = self.n, self.beat_guide
+        k = self.beat_guide
         up, down = self._draw(logits_up, k), self._draw(logits_down, k)                # (N, k)
-        frames, state = self.bundle.vqvae.decode_step(self.dec_state.repeat(k), up.reshape(-1),
-                                                      None if down is None else down.reshape(-1))
-        frames = frames.float().cpu().numpy().reshape(n, k, *frames.shape[1:])         # (N, k, 8, 24, 3)
         f0 = self.next_chunk * CODE_FRAMES
         heard = (self.next_chunk + self.lookahead) * CODE_FRAMES   # the frames its music token covers
         beats = self.clock.around(f0 - REACH, f0 + CODE_FRAMES + REACH, heard)
-        best = chunk_scores(self.last_pose, frames, near_beats(f0 + np.arange(CODE_FRAMES), beats)).argmax(1)
-        rows = torch.as_tensor(np.arange(n) * k + best, device=up.device)               # (N,)
-        self.dec_state = state.select(rows)
-        pick = torch.as_tensor(best, device=up.device)
-        every = torch.arange(n, device=up.device)
-        return self._chunk(frames[np.arange(n), best], up[every, pick],
-                           None if down is None else down[every, pick])
+        self.dec_state, joints, best = guided_decode(self.bundle.vqvae, self.dec_state, up, down, self.last_pose,
+                                                     near_beats(f0 + np.arange(CODE_FRAMES), beats))
+        pick = torch.as_tensor(best, device=up.device)[:, None]                          # (N, 1)
+        return self._chunk(joints, up.gather(1, pick)[:, 0],
+                           None if down is None else down.gather(1, pick)[:, 0])
 
     def _codes(self, codes: torch.Tensor | None) -> np.ndarray:
         """(N,) codes as numpy; -1 where there are none (one codebook, or a pose chunk)."""

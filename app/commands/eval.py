@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from app.commands.generate import add_beat_guide_arg, check_beat_guide
+from midget.config import BEAT_GUIDE
 from midget.device import add_device_arg
 from midget.errors import MidgetError
 from midget.metrics.kinetic import ENERGY_MODES
@@ -80,10 +81,10 @@ def _names_bundle(spec: str) -> bool:
     return _is_bundle(path) or not path.exists() or _shipped_name(spec, path)
 
 
-def generate_from_bundle(spec: str, real, device="cpu", beat_guide: int | None = None) -> dict:
+def generate_from_bundle(spec: str, real, device="cpu", beat_guide: int = BEAT_GUIDE) -> dict:
     """Generate a dance for the song of every sequence of the evaluated split with the
     model bundle `spec` (a bundle directory or name), seed k for the k-th sequence, beat
-    guidance `beat_guide` (default: the session's); returns name -> joints (60 fps, y-up)."""
+    guidance `beat_guide`; returns name -> joints (60 fps, y-up)."""
     try:
         from midget.bundle import load_bundle
         from midget.generate import dances_for_split
@@ -92,16 +93,15 @@ def generate_from_bundle(spec: str, real, device="cpu", beat_guide: int | None =
             "no such directory of motions; as a bundle name, generating"
         raise MidgetError(f"{spec}: {what} needs midget.bundle and midget.generate ({exc})") from None
 
-    from midget.config import BEAT_GUIDE
     return dances_for_split(load_bundle(spec, device=device), real, _progress("generating"), label=spec,
-                            beat_guide=BEAT_GUIDE if beat_guide is None else beat_guide)
+                            beat_guide=beat_guide)
 
 
-def _generated(args, real) -> dict:
+def _generated(args, real, from_bundle: bool) -> dict:
     from midget.metrics.sources import load_motion_dir
 
     path = Path(args.generated)
-    if _names_bundle(args.generated):
+    if from_bundle:
         return generate_from_bundle(args.generated, real, args.device, args.beat_guide)
     if not path.is_dir():
         raise MidgetError(f"{path}: expected a directory of motion files or a model bundle")
@@ -176,21 +176,19 @@ def run(args) -> int:
         raise MidgetError(f"--fps must be positive, got {args.fps}")
     if args.baselines and not args.real.startswith("aistpp:"):
         raise MidgetError("--baselines needs --real aistpp:PATH (its train split is the retrieval pool)")
-    real = open_real(args.real, args.split, args.up, args.fps, progress=_progress("real"))
-    generated = _generated(args, real)
     from_bundle = _names_bundle(args.generated)
     if args.baselines and not from_bundle:
         raise MidgetError(f"{args.generated}: --baselines needs a model bundle (its decoder makes the random-code row)")
+    real = open_real(args.real, args.split, args.up, args.fps, progress=_progress("real"))
+    generated = _generated(args, real, from_bundle)
     label = f"Generated ({Path(args.generated).name})"
     report = evaluate_against(generated, real, energy=args.energy, with_beats=not args.skip_beats,
                               label=label)
     baselines = baseline_rows(args.generated, real, generated, args.device) if args.baselines else {}
-    if baselines:
-        for row, dances in baselines.items():
-            extra = evaluate_against(dances, real, energy=args.energy, with_beats=not args.skip_beats,
-                                     label=row)
-            report.rows[row] = extra.rows[row]
-            report.per_sequence += [r for r in extra.per_sequence if r["row"] == row]
+    for row, dances in baselines.items():
+        extra = evaluate_against(dances, real, energy=args.energy, with_beats=not args.skip_beats, label=row)
+        report.rows[row] = extra.rows[row]
+        report.per_sequence += [r for r in extra.per_sequence if r["row"] == row]
     print(report.table())
     if args.shifts:
         rows = {"Ground Truth": {n: real.reference[n] for n in real.split_names}, label: generated, **baselines}

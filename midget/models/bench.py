@@ -5,8 +5,8 @@ the frontend turns 8 hops of audio into 8 feature frames, the music extractor st
 the GPT steps once (greedy codes), and the VQ-VAE decoder turns the code pair into 8
 frames of joints; with beat guidance (`guide` K > 1, the session's default, see
 midget/beatguide.py) it decodes K candidate pairs per dancer in one batch and keeps the
-best-scored one, which is what the decode column then costs. The same step is timed two ways, interleaved in one run so both see the
-same machine load:
+best-scored one, which is what the decode column then costs. The same step is timed two
+ways, interleaved in one run so both see the same machine load:
 
 - cache: `CrossCondGPT.step` on the KV cache (constant cost per step);
 - recompute: the GPT re-run over the whole window of the last `context` steps and the
@@ -39,8 +39,8 @@ import numpy as np
 import torch
 
 from midget.audio.features import MusicFrontend
-from midget.beatguide import BEAT_GUIDE, chunk_scores, near_beats
-from midget.bundle import PRECISIONS, _dynamic_quantized_linear, _quantize_int8
+from midget.beatguide import BEAT_GUIDE, guided_decode, near_beats
+from midget.bundle import PRECISIONS, Int8Linear, quantize_int8
 from midget.config import CODE_FRAMES, ModelConfig, preset
 from midget.device import describe, synchronize
 from midget.models.gpt import CrossCondGPT, count_parameters
@@ -69,6 +69,7 @@ class StepBench:
                  guide: int = BEAT_GUIDE, precision: str = "fp32"):
         torch.manual_seed(seed)
         self.guide, self.precision = guide, precision
+        self.near = near_beats(np.arange(CODE_FRAMES), np.array([3.0]))   # a beat inside every chunk
         self.cfg, self.device = cfg, torch.device(device)
         self.in_dim = MusicFrontend(cfg.features).dim
         self.vq = MotionVQVAE(cfg.vqvae).eval().to(self.device)
@@ -76,7 +77,7 @@ class StepBench:
         self.gpt = CrossCondGPT(cfg.gpt).eval().to(self.device)
         self.gpt_params = count_parameters(self.gpt)
         if precision == "int8":                      # as Bundle.set_precision does
-            _quantize_int8(self.gpt, self.music)
+            quantize_int8(self.gpt, self.music)
             self.vq.stream_int8 = True
         elif precision != "fp32":
             self.gpt.to(PRECISIONS[precision])
@@ -128,13 +129,10 @@ class StepBench:
         if self.guide <= 1:
             p.last = self.vq.decode_step(p.vq_state, p.up, p.down)[0][:, -1].float().cpu().numpy()
             return
-        B, k = p.up.shape[0], self.guide
-        frames, state = self.vq.decode_step(p.vq_state.repeat(k), p.up.repeat_interleave(k),
-                                            p.down.repeat_interleave(k))               # (B k, 8, 24, 3)
-        frames = frames.float().cpu().numpy().reshape(B, k, *frames.shape[1:])
-        best = chunk_scores(p.last, frames, near_beats(np.arange(CODE_FRAMES), np.array([3.0]))).argmax(1)
-        p.vq_state = state.select(torch.as_tensor(np.arange(B) * k + best, device=self.device))
-        p.last = frames[np.arange(B), best, -1]
+        k = self.guide                        # the greedy pair k times: content does not change the cost
+        p.vq_state, joints, _ = guided_decode(self.vq, p.vq_state, p.up[:, None].expand(-1, k),
+                                              p.down[:, None].expand(-1, k), p.last, self.near)
+        p.last = joints[:, -1]
 
     def cached(self, dancers: int = 1):
         cache = self.gpt.init_cache(dancers)
@@ -159,7 +157,7 @@ def _weight_bytes(module: torch.nn.Module, skip: tuple[str, ...] = ()) -> int:
     """Bytes of a module's weights, int8-quantized linear layers (Bundle int8) included."""
     total = sum(p.numel() * p.element_size() for n, p in module.named_parameters() if not n.startswith(skip))
     for m in module.modules():
-        if isinstance(m, _dynamic_quantized_linear()):
+        if isinstance(m, Int8Linear):
             w, bias = m.weight(), m.bias()
             total += w.numel() * w.element_size() + (0 if bias is None else bias.numel() * bias.element_size())
     return total

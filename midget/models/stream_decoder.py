@@ -46,7 +46,7 @@ class _Layer:
 
 def _int8_linears(weight: torch.Tensor, bias: torch.Tensor) -> list:
     """(H, k C_in, C_out) weights, (H, 1, C_out) biases -> H int8 dynamic linear layers."""
-    from midget.bundle import _quantize_int8
+    from midget.bundle import quantize_int8
     halves = torch.nn.ModuleList()
     for w, b in zip(weight, bias):
         lin = torch.nn.Linear(w.shape[0], w.shape[1])
@@ -54,7 +54,7 @@ def _int8_linears(weight: torch.Tensor, bias: torch.Tensor) -> list:
             lin.weight.copy_(w.T)
             lin.bias.copy_(b[0])
         halves.append(lin)
-    _quantize_int8(halves)
+    quantize_int8(halves)
     return list(halves)
 
 
