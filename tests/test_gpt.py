@@ -49,6 +49,36 @@ def test_cached_steps_equal_the_full_forward_after_the_window_slid_many_times():
     torch.testing.assert_close(step_down, full_down, rtol=0, atol=1e-4)
 
 
+def test_a_session_millions_of_steps_in_rotates_as_exactly_as_step_zero():
+    """Keys are stored rotated at their own step's phase: only step differences reach the
+    scores, and phases come from the integer step in float64, so the count does not drift."""
+    g = make()
+    music, up, down = inputs(g, 2, 3 * g.cfg.context)
+    with torch.no_grad():
+        full_up, full_down = g(music, up, down)
+    cache = g.init_cache(2)
+    cache.start = 10_000_000                                    # about 15 days at 7.5 steps/s
+    outs = [g.step(cache, music[:, t], up[:, t], down[:, t]) for t in range(music.shape[1])]
+    torch.testing.assert_close(torch.stack([o[0] for o in outs], 1), full_up, rtol=0, atol=1e-4)
+    torch.testing.assert_close(torch.stack([o[1] for o in outs], 1), full_down, rtol=0, atol=1e-4)
+
+
+@pytest.mark.slow
+def test_compiled_step_equals_the_eager_step_through_the_ring():
+    g, h = make(), make()
+    h.compile_step()
+    W = g.cfg.context
+    music, up, down = inputs(g, 2, 3 * W + 2)                 # filling, full, wrapped twice
+    eager_up, eager_down, _ = run_cache(g, music, up, down)
+    torch._dynamo.reset()
+    with torch._dynamo.config.patch(error_on_recompile=True):  # one graph serves every step
+        comp_up, comp_down, cache = run_cache(h, music, up, down)
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == 1
+    assert cache.n == 3 * W + 2
+    torch.testing.assert_close(comp_up, eager_up, rtol=0, atol=1e-5)
+    torch.testing.assert_close(comp_down, eager_down, rtol=0, atol=1e-5)
+
+
 def test_cache_equals_recompute_over_the_window_until_it_slides():
     g = make()
     W = g.cfg.context
@@ -133,12 +163,12 @@ def test_cache_buffers_are_preallocated_and_never_grow():
     g = make()
     W = g.cfg.context
     cache = g.init_cache(2)
-    ptrs = [t.data_ptr() for t in cache.k + cache.kr + cache.v]
+    ptrs = [t.data_ptr() for t in cache.k + cache.v]
     music, up, down = inputs(g, 2, 4 * W)
     for t in range(4 * W):
         g.step(cache, music[:, t], up[:, t], down[:, t])
     assert cache.n == 4 * W
-    assert [t.data_ptr() for t in cache.k + cache.kr + cache.v] == ptrs
+    assert [t.data_ptr() for t in cache.k + cache.v] == ptrs
     assert all(t.shape == (2, g.cfg.n_head, 3 * W, g.head_dim) for t in cache.k + cache.v)
 
 

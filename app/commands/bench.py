@@ -53,7 +53,7 @@ def _gpt(args) -> int:
     from midget.models.bench import bench_gpt
 
     bench_gpt(presets=args.presets, threads=args.threads, device=args.device, dancers=args.dancers,
-              guide=args.beat_guide, precision=args.precision)
+              guide=args.beat_guide, precision=args.precision, compiled=args.compile)
     return 0
 
 
@@ -173,7 +173,9 @@ def register(sub) -> None:
                    help="gpt target: the GPT's arithmetic (int8: GPT and extractor, CPU only)")
     p.add_argument("--train-steps", type=int, default=40,
                    help="optimiser steps a stage for the train target (default 40)")
-    p.add_argument("--compile", action="store_true", help="train target: torch.compile the training step")
+    p.add_argument("--compile", action="store_true",
+                   help="train target: torch.compile the training step; gpt target: the compiled GPT "
+                        "step (CrossCondGPT.compile_step; not with int8)")
     add_device_arg(p)
     p.set_defaults(func=run)
 
@@ -203,6 +205,8 @@ def run(args) -> int:
         raise MidgetError("--precision int8 runs on the CPU (use bf16 or fp16 on CUDA)")
     if args.precision == "fp16" and args.device.type != "cuda":
         raise MidgetError("--precision fp16 needs a CUDA device (use bf16 on the CPU)")
+    if args.compile and args.precision == "int8":
+        raise MidgetError("--compile: torch's int8 layers do not compile; use it with fp32, bf16 or fp16")
     names = [n for n in TARGETS if n != "train"] if args.target == "all" else [args.target]
     rc = 0
     for name in names:

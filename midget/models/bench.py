@@ -66,9 +66,9 @@ class StepBench:
     """The models of one preset and the two ways of taking a step."""
 
     def __init__(self, cfg: ModelConfig, seed: int = 0, device: str | torch.device = "cpu",
-                 guide: int = BEAT_GUIDE, precision: str = "fp32"):
+                 guide: int = BEAT_GUIDE, precision: str = "fp32", compiled: bool = False):
         torch.manual_seed(seed)
-        self.guide, self.precision = guide, precision
+        self.guide, self.precision, self.compiled = guide, precision, compiled
         self.near = near_beats(np.arange(CODE_FRAMES), np.array([3.0]))   # a beat inside every chunk
         self.cfg, self.device = cfg, torch.device(device)
         self.in_dim = MusicFrontend(cfg.features).dim
@@ -82,6 +82,8 @@ class StepBench:
         elif precision != "fp32":
             self.gpt.to(PRECISIONS[precision])
         self.gpt_dtype = next(self.gpt.parameters()).dtype
+        if compiled:                                 # compiled while the ring fills, before timing
+            self.gpt.compile_step()
         self.rng = np.random.default_rng(seed)
         self.hop = cfg.features.hop
 
@@ -190,9 +192,9 @@ def _pct(xs: list[float], q: float) -> float:
 
 def bench_preset(name: str, steps: int = 200, recompute_steps: int = 40,
                  device: str | torch.device = "cpu", dancers: int = 1, guide: int = BEAT_GUIDE,
-                 precision: str = "fp32") -> dict:
+                 precision: str = "fp32", compiled: bool = False) -> dict:
     """Time `steps` cached steps and `recompute_steps` recomputed ones, interleaved."""
-    b = StepBench(preset(name), device=device, guide=guide, precision=precision)
+    b = StepBench(preset(name), device=device, guide=guide, precision=precision, compiled=compiled)
     W = b.gpt.cfg.context
     with torch.inference_mode():
         pc, pr = b.new_pipeline(dancers), b.new_pipeline(dancers)
@@ -216,7 +218,7 @@ def bench_preset(name: str, steps: int = 200, recompute_steps: int = 40,
                     times_r[k].append(v)
     row = {"preset": name, "gpt_params": b.gpt_params, "context": W,
            "steps": steps, "recompute_steps": recompute_steps, "dancers": dancers, "guide": guide,
-           "precision": precision,
+           "precision": precision, "compiled": compiled,
            "device": describe(b.device), "weights_mb": streamed_bytes(b) / 1e6}
     for part in ("features", "music", "gpt", "decode"):
         row[f"{part}_p50"] = _pct(times_c[part], 50)
@@ -235,8 +237,9 @@ def format_table(rows: list[dict], threads: int, load: tuple[float, float],
     guide = rows[0]["guide"] if rows else 0
     decode = f"decode of {guide} beat-guided candidates a dancer" if guide > 1 else "decode"
     precision = rows[0]["precision"] if rows else "fp32"
+    compiled = " (step compiled)" if rows and rows[0]["compiled"] else ""
     head = (f"one step = features for 8 frames + music extractor + GPT step + {decode}; GPT {precision}"
-            + (" (extractor int8 too)" if precision == "int8" else "") + "; "
+            + (" (extractor int8 too)" if precision == "int8" else "") + compiled + "; "
             f"budget {BUDGET_MS:.1f} ms; models on {device}, torch threads {threads} on "
             f"{os.cpu_count()} CPUs (1-min load {load[0]:.1f} before, {load[1]:.1f} after); times in ms")
     cols = ["preset", "GPT params", "dancers", "cache p50", "cache p99", "recompute p50", "recompute p99",
@@ -267,13 +270,14 @@ def format_table(rows: list[dict], threads: int, load: tuple[float, float],
 
 def bench_gpt(presets=("tiny", "small", "paper"), steps: int = 200, recompute_steps: int = 40,
               threads: int = 2, file=None, device: str | torch.device = "cpu",
-              dancers=(1,), guide: int = BEAT_GUIDE, precision: str = "fp32") -> list[dict]:
+              dancers=(1,), guide: int = BEAT_GUIDE, precision: str = "fp32",
+              compiled: bool = False) -> list[dict]:
     """Time one live step for each preset and batch of dancers; prints a table and returns its rows."""
     file = file or sys.stdout
     before, load0 = torch.get_num_threads(), os.getloadavg()[0]
     torch.set_num_threads(threads)
     try:
-        rows = [bench_preset(name, steps, recompute_steps, device, n, guide, precision)
+        rows = [bench_preset(name, steps, recompute_steps, device, n, guide, precision, compiled)
                 for name in presets for n in dancers]
         bandwidth = read_bandwidth() if torch.device(device).type == "cpu" else None
     finally:

@@ -31,19 +31,19 @@ KV cache computes exactly this model however long it runs.
 Positions. Rotary embeddings (RoPE) over the code-step index, the same phase for the three
 tokens of a step (the stream is told apart by the embeddings themselves). Attention scores
 then depend only on step differences, which inside a window are 0 .. W-1, so:
-  - the cache can re-base positions every step: the newest step always takes phase W-1 and
-    a cached step of age a takes W-1-a. Phases are bounded by W however long a session runs
-    (no absolute position ever grows), and the scores equal those of the full-sequence
-    forward with absolute positions, up to float rounding;
   - a model trained on sequences of any length >= W has seen every relative offset it will
     meet in generation (learned absolute positions, as in Bailando, would be out of
-    distribution as soon as the window slides).
-The cache keeps keys unrotated and applies each step's phases (a table indexed by the ring
-slot) to the whole window: one elementwise product per layer, the same cost every step.
+    distribution as soon as the window slides);
+  - the cache can store each key rotated once, at its own step's phase, and rotate each
+    query at the newest step's: the score of a query at step n and a key at step m is
+    q R(n)^T R(m) k = q R(m - n) k, what the full-sequence forward computes. The phases of
+    step n are computed in float64 from the integer n and only then rounded, so a session
+    of any length (a step count in the millions) rotates as exactly as step 0 (test).
 
-KV cache. Per layer a preallocated ring buffer (B, heads, 3W, head_dim) for keys, their
-rotated halves and values; step n writes its three tokens into slot n mod W, evicting step
-n - W. Nothing grows: memory and cost per step are constant for a session of any length.
+KV cache. Per layer a preallocated ring buffer (B, heads, 3W, head_dim) for rotated keys
+and for values; step n writes its three tokens into slot n mod W, evicting step n - W.
+Nothing grows: memory and cost per step are constant for a session of any length, and a
+step touches the window once (attention), with no per-step re-rotation of cached keys.
 What a sliding-window KV cache computes is the banded model above over the whole history
 (`forward` on all steps so far), which is what the tests compare it to. It equals a
 recompute over only the last W steps (Bailando's sampler) until the window first slides,
@@ -66,7 +66,8 @@ from midget.errors import MidgetError
 
 def rope_tables(positions: torch.Tensor, head_dim: int, base: float):
     """cos, sin (N, head_dim) for rotary phases at `positions` (N,), halves paired as in GPT-NeoX."""
-    inv = base ** (-torch.arange(0, head_dim, 2, dtype=torch.float64) / head_dim)  # (hd/2,)
+    inv = base ** (-torch.arange(0, head_dim, 2, dtype=torch.float64, device=positions.device)
+                   / head_dim)                                                      # (hd/2,)
     ang = positions.to(torch.float64)[:, None] * inv[None, :]                      # (N, hd/2)
     ang = torch.cat([ang, ang], dim=1)                                             # (N, hd)
     return ang.cos().float(), ang.sin().float()
@@ -86,10 +87,10 @@ def rope(x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
 class KVCache:
     """Ring buffers of the last W steps (S W tokens, S = 3 a step or 2 with one code stream) for
     every layer; see the module docstring."""
-    k: list[torch.Tensor]     # per layer (B, H, SW, hd): keys before rotation
-    kr: list[torch.Tensor]    # per layer (B, H, SW, hd): rotate_half of those keys
+    k: list[torch.Tensor]     # per layer (B, H, SW, hd): keys, rotated at their step's phase
     v: list[torch.Tensor]     # per layer (B, H, SW, hd)
     n: int = 0                # steps appended so far
+    start: int = 0            # the position of step 0 (any start gives the same logits)
 
     @property
     def batch(self) -> int:
@@ -120,18 +121,16 @@ class Attention(nn.Module):
         drop = self.dropout if self.training else 0.0
         return self._merge(F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=drop))
 
-    def step(self, x, cache: KVCache, layer: int, slot: int, ph, mask):
-        """x (B, S, C): the new step's S tokens; ph = (cos_q, sin_q, cos_k, sin_k) of this step."""
-        q, k, v = self._split(x)                                      # (B, H, S, hd)
-        S = x.shape[1]
-        sl = slice(S * slot, S * slot + S)
-        cache.k[layer][:, :, sl] = k
-        cache.kr[layer][:, :, sl] = rotate_half(k)
-        cache.v[layer][:, :, sl] = v
-        cos_q, sin_q, cos_k, sin_k = ph
-        keys = torch.addcmul(cache.k[layer] * cos_k, cache.kr[layer], sin_k)  # (B, H, SW, hd)
-        y = F.scaled_dot_product_attention(rope(q, cos_q, sin_q), keys, cache.v[layer],
-                                           attn_mask=mask)            # (B, H, S, hd)
+    def step(self, x, keys, values, rows, cos, sin, mask):
+        """x (B, S, C): the new step's S tokens, written at `rows` (S,) of this layer's ring
+        keys/values (B, H, SW, hd); cos/sin (1, hd): this step's phase; mask (1, SW)."""
+        B, S, _ = x.shape
+        qkv = self.qkv(x).view(B, S, 3, self.n_head, self.head_dim)  # (B, S, 3, H, hd)
+        qkv = qkv.permute(2, 0, 3, 1, 4)                              # (3, B, H, S, hd)
+        qk = rope(qkv[:2], cos, sin)                                  # (2, B, H, S, hd) rotated
+        keys.index_copy_(2, rows, qk[1])
+        values.index_copy_(2, rows, qkv[2])
+        y = F.scaled_dot_product_attention(qk[0], keys, values, attn_mask=mask)  # (B, H, S, hd)
         return self._merge(y)
 
 
@@ -150,8 +149,8 @@ class Block(nn.Module):
         x = x + self.drop(self.attn(self.ln1(x), cos, sin, mask))
         return x + self.drop(self.mlp(self.ln2(x)))
 
-    def step(self, x, cache, layer, slot, ph, mask):
-        x = x + self.attn.step(self.ln1(x), cache, layer, slot, ph, mask)
+    def step(self, x, keys, values, rows, cos, sin, mask):
+        x = x + self.attn.step(self.ln1(x), keys, values, rows, cos, sin, mask)
         return x + self.mlp(self.ln2(x))
 
 
@@ -162,11 +161,11 @@ class CrossCondGPT(nn.Module):
         super().__init__()
         _check_config(cfg)
         self.cfg = cfg
-        C, W = cfg.n_embd, cfg.context
+        C = cfg.n_embd
         self.head_dim = C // cfg.n_head
         self.start_up, self.start_down = cfg.n_codes_up, cfg.n_codes_down  # START token ids
         self.two_streams = cfg.n_codes_down > 0
-        S = self.tokens_per_step = 3 if self.two_streams else 2      # [music | upper | lower]
+        self.tokens_per_step = 3 if self.two_streams else 2          # [music | upper | lower]
         self.music_proj = nn.Linear(cfg.music_dim, C)
         self.tok_up = nn.Embedding(cfg.n_codes_up + 1, C)
         if self.two_streams:
@@ -180,16 +179,13 @@ class CrossCondGPT(nn.Module):
         if self.two_streams:
             self.head_down = nn.Linear(C, cfg.n_codes_down, bias=False)
         self._init_weights()
-        # Per ring slot s (the slot of the newest step), the phase of every cached token:
-        # slot k holds the step of age (s - k) mod W, at position W-1-age.
-        slots = torch.arange(W)
-        age = (slots[:, None] - slots[None, :]) % W                    # (W slots, W cached)
-        cos, sin = rope_tables(torch.arange(W), self.head_dim, cfg.rope_base)  # (W, hd)
-        pos = (W - 1 - age).repeat_interleave(S, dim=1)                # (W, SW)
-        self.register_buffer("ring_cos", cos[pos], persistent=False)   # (W, SW, hd)
-        self.register_buffer("ring_sin", sin[pos], persistent=False)
-        self.register_buffer("new_cos", cos[W - 1].expand(S, -1).clone(), persistent=False)
-        self.register_buffer("new_sin", sin[W - 1].expand(S, -1).clone(), persistent=False)
+        # Per ring slot, the rows of its S tokens, and which rows hold steps while the ring
+        # fills (slot s newest: slots 0..s; row W-1, all of them, serves every step after).
+        S, W = self.tokens_per_step, cfg.context
+        self.register_buffer("slot_rows", torch.arange(S * W).view(W, S), persistent=False)
+        self.register_buffer("fill_mask", (torch.arange(S * W) // S <= torch.arange(W)[:, None])[:, None],
+                             persistent=False)                         # (W, 1, SW) bool
+        self._layers_step = self._layers_step_eager
 
     def _init_weights(self) -> None:
         n_layer = self.cfg.n_layer_base + self.cfg.n_layer_head
@@ -285,7 +281,7 @@ class CrossCondGPT(nn.Module):
         p = self.ln_f.weight
         shape = (batch, self.cfg.n_head, self.tokens_per_step * self.cfg.context, self.head_dim)
         new = lambda: [p.new_zeros(shape) for _ in self.blocks]         # noqa: E731
-        return KVCache(k=new(), kr=new(), v=new())
+        return KVCache(k=new(), v=new())
 
     @torch.inference_mode()
     def step(self, cache: KVCache, music_t: torch.Tensor, up_prev: torch.Tensor,
@@ -297,14 +293,26 @@ class CrossCondGPT(nn.Module):
         slot = cache.n % W
         x = self._embed(music_t[:, None], up_prev[:, None],
                         None if down_prev is None else down_prev[:, None])  # (B, S, C)
-        ph = (self.new_cos, self.new_sin, self.ring_cos[slot], self.ring_sin[slot])
-        # Before the ring is full only slots 0..slot hold steps (the ring fills in order).
-        mask = None if cache.n >= W - 1 else (torch.arange(S * W, device=x.device) // S <= slot)[None]
-        for i, block in enumerate(self.blocks):
-            x = block.step(x, cache, i, slot, ph, mask)
+        pos = torch.full((1,), float(cache.start + cache.n), dtype=torch.float64, device=x.device)
+        cos, sin = (t.to(x) for t in rope_tables(pos, self.head_dim, self.cfg.rope_base))  # (1, hd)
+        mask = self.fill_mask[min(cache.n, W - 1)]                     # (1, SW): the ring fills in order
+        logits_up, logits_down = self._layers_step(x, cache.k, cache.v, self.slot_rows[slot], cos, sin, mask)
         cache.n += 1
-        logits_up, logits_down = self._logits(x.view(x.shape[0], 1, S, -1))
+        return logits_up, logits_down
+
+    def _layers_step_eager(self, x, keys, values, rows, cos, sin, mask):
+        """The blocks and heads of one step: x (B, S, C) -> logits (B, K_up), (B, K_down).
+        Fixed shapes and no Python branching on values: `compile_step` makes it one graph."""
+        for block, k, v in zip(self.blocks, keys, values):
+            x = block.step(x, k, v, rows, cos, sin, mask)
+        logits_up, logits_down = self._logits(x.view(x.shape[0], 1, self.tokens_per_step, -1))
         return logits_up[:, 0], (None if logits_down is None else logits_down[:, 0])
+
+    def compile_step(self) -> "CrossCondGPT":
+        """torch.compile the layers of `step` (one graph, compiled on the first step; the
+        same results within float rounding, the tests compare them)."""
+        self._layers_step = torch.compile(self._layers_step_eager, fullgraph=True, dynamic=False)
+        return self
 
 
 def _check_config(cfg: GPTConfig) -> None:
