@@ -66,6 +66,8 @@ gpu-check:
 	$(GPU_ENV) $(GPU_PY) -m pytest -q -s -m cuda tests/test_cuda.py 2>&1 | tee $(GPU_OUT)/tests.txt
 	$(GPU_ENV) $(GPU_PY) -m midget bench gpt --device cuda --presets small,paper --dancers 1,64,256,1024 \
 	  2>&1 | tee $(GPU_OUT)/bench_gpt_cuda.txt
+	$(GPU_ENV) $(GPU_PY) -m midget bench gpt --device cuda --presets small,paper --compile \
+	  2>&1 | tee $(GPU_OUT)/bench_gpt_cuda_compile.txt
 	$(GPU_ENV) $(GPU_PY) -m midget bench gpt --device cpu --presets small,paper --threads 2 \
 	  2>&1 | tee $(GPU_OUT)/bench_gpt_cpu.txt
 	$(GPU_ENV) $(GPU_PY) -m midget bench precision --device cuda 2>&1 | tee $(GPU_OUT)/precision.txt

@@ -50,6 +50,28 @@ def test_cached_steps_equal_the_banded_forward_on_gpu(name):
             torch.testing.assert_close(ld, full_down[:, t], atol=1e-4, rtol=1e-4)
 
 
+def test_compiled_step_equals_the_eager_step_on_gpu():
+    from midget.config import preset
+    from midget.models.gpt import CrossCondGPT
+
+    cfg = preset("small").gpt
+    torch.manual_seed(0)
+    g = CrossCondGPT(cfg).eval().cuda()
+    T, B = 2 * cfg.context + 3, 4
+    music = torch.randn(B, T, cfg.music_dim, device="cuda")
+    up = torch.randint(0, cfg.n_codes_up, (B, T), device="cuda")
+    down = torch.randint(0, cfg.n_codes_down, (B, T), device="cuda")
+    with torch.inference_mode():
+        eager = g.init_cache(B)
+        want = [g.step(eager, music[:, t], up[:, t], down[:, t]) for t in range(T)]
+        g.compile_step()
+        cache = g.init_cache(B)
+        for t in range(T):
+            lu, ld = g.step(cache, music[:, t], up[:, t], down[:, t])
+            torch.testing.assert_close(lu, want[t][0], atol=1e-4, rtol=1e-4)
+            torch.testing.assert_close(ld, want[t][1], atol=1e-4, rtol=1e-4)
+
+
 def test_streaming_equals_offline_on_gpu(song):
     from midget.generate import DanceSession, chunks_to_motion, generate
 
