@@ -103,6 +103,17 @@ class Bundle:
         self.gpt.to(PRECISIONS[precision])
         return self
 
+    def compile_step(self) -> "Bundle":
+        """torch.compile the streaming steps of the GPT, the music extractor and the decoder
+        (each one fixed-shape graph, compiled on a session's first step: seconds, once per
+        number of dancers); a session's dance is the same within float rounding. Not int8."""
+        if self.precision == "int8":
+            raise MidgetError("compile: torch's int8 layers do not compile; use fp32, bf16 or fp16")
+        for m in (self.gpt, self.music, self.vqvae):
+            if hasattr(m, "compile_step"):      # the ablations' stand-ins have no streaming graph
+                m.compile_step()
+        return self
+
 
 def quantize_int8(*modules: torch.nn.Module) -> None:
     """Every nn.Linear of the modules, in place: int8 weights per output channel, inputs

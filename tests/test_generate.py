@@ -35,6 +35,22 @@ def stream(bundle, audio, sr, blocks, **kw):
     return chunks
 
 
+@pytest.mark.slow
+def test_compiled_session_dances_the_eager_dance(song):
+    """Bundle.compile_step: the GPT and extractor steps are one graph each over a whole song
+    (filling ring, full ring), the decoder two (the first chunk alone, then the beat-guided
+    draws, 4 a dancer); the same codes and joints as eager."""
+    audio, sr = song
+    eager = generate(tiny_bundle(), audio, sr=sr, seed=2, dancers=2)
+    torch._dynamo.reset()
+    torch._dynamo.utils.counters.clear()
+    compiled = generate(tiny_bundle().compile_step(), audio, sr=sr, seed=2, dancers=2)
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == 4
+    np.testing.assert_array_equal(compiled.codes_up, eager.codes_up)
+    np.testing.assert_array_equal(compiled.codes_down, eager.codes_down)
+    np.testing.assert_allclose(compiled.joints, eager.joints, atol=1e-4)
+
+
 @pytest.mark.parametrize("guide", [0, 8])
 def test_streaming_in_random_blocks_equals_offline_bit_for_bit(bundle, song, guide):
     audio, sr = song

@@ -71,6 +71,7 @@ def test_compiled_step_equals_the_eager_step_through_the_ring():
     music, up, down = inputs(g, 2, 3 * W + 2)                 # filling, full, wrapped twice
     eager_up, eager_down, _ = run_cache(g, music, up, down)
     torch._dynamo.reset()
+    torch._dynamo.utils.counters.clear()
     with torch._dynamo.config.patch(error_on_recompile=True):  # one graph serves every step
         comp_up, comp_down, cache = run_cache(h, music, up, down)
     assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == 1

@@ -174,8 +174,8 @@ def register(sub) -> None:
     p.add_argument("--train-steps", type=int, default=40,
                    help="optimiser steps a stage for the train target (default 40)")
     p.add_argument("--compile", action="store_true",
-                   help="train target: torch.compile the training step; gpt target: the compiled GPT "
-                        "step (CrossCondGPT.compile_step; not with int8)")
+                   help="train target: torch.compile the training step; gpt target: compiled GPT, "
+                        "extractor and decoder steps (Bundle.compile_step; not with int8)")
     add_device_arg(p)
     p.set_defaults(func=run)
 

@@ -83,7 +83,7 @@ class StepBench:
             self.gpt.to(PRECISIONS[precision])
         self.gpt_dtype = next(self.gpt.parameters()).dtype
         if compiled:                                 # compiled while the ring fills, before timing
-            self.gpt.compile_step()
+            self.gpt.compile_step(), self.music.compile_step(), self.vq.compile_step()
         self.rng = np.random.default_rng(seed)
         self.hop = cfg.features.hop
 
@@ -237,7 +237,7 @@ def format_table(rows: list[dict], threads: int, load: tuple[float, float],
     guide = rows[0]["guide"] if rows else 0
     decode = f"decode of {guide} beat-guided candidates a dancer" if guide > 1 else "decode"
     precision = rows[0]["precision"] if rows else "fp32"
-    compiled = " (step compiled)" if rows and rows[0]["compiled"] else ""
+    compiled = " (GPT, extractor and decoder steps compiled)" if rows and rows[0]["compiled"] else ""
     head = (f"one step = features for 8 frames + music extractor + GPT step + {decode}; GPT {precision}"
             + (" (extractor int8 too)" if precision == "int8" else "") + compiled + "; "
             f"budget {BUDGET_MS:.1f} ms; models on {device}, torch threads {threads} on "

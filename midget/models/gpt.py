@@ -311,7 +311,8 @@ class CrossCondGPT(nn.Module):
     def compile_step(self) -> "CrossCondGPT":
         """torch.compile the layers of `step` (one graph, compiled on the first step; the
         same results within float rounding, the tests compare them)."""
-        self._layers_step = torch.compile(self._layers_step_eager, fullgraph=True, dynamic=False)
+        from midget.models import compile_fixed
+        self._layers_step = compile_fixed(self._layers_step_eager, self, "GPT")
         return self
 
 

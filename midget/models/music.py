@@ -109,10 +109,18 @@ class MusicExtractor(nn.Module):
             body += [ResBlock(w, k, cfg.dilation_growth ** i, c) for i in range(cfg.depth)]
         self.body = nn.ModuleList(body)
         self.out = Conv(w, w, k, causal=c)
+        self._step_run = self._run
 
     @property
     def out_dim(self) -> int:
         return self.cfg.width
+
+    def compile_step(self) -> "MusicExtractor":
+        """torch.compile the streaming step (fixed shapes: one graph, compiled on the first
+        step; the same tokens within float rounding, tests/test_music_extractor.py)."""
+        from midget.models import compile_fixed
+        self._step_run = compile_fixed(self._run, self, "music extractor")
+        return self
 
     def _units(self) -> list[nn.Module]:
         """The streamable layers in order; the streaming state has one entry per unit."""
@@ -158,8 +166,8 @@ class MusicExtractor(nn.Module):
         if feats8.shape[1] != CODE_FRAMES:
             raise MidgetError(f"music features: a step takes {CODE_FRAMES} frames, "
                               f"got {feats8.shape[1]}")
-        out, new_state = self._run(feats8, state)
-        state[:] = new_state
+        out, new_state = self._step_run(feats8, state)
+        state[:] = [h.clone(memory_format=torch.contiguous_format) for h in new_state]  # as init_state
         return out[:, 0]                                       # (B, width)
 
 

@@ -19,7 +19,9 @@ cut back. With one codebook (whole body) H is 1.
 again when a decoder parameter has changed since (moved, loaded, trained). With
 `vq.stream_int8` set (Bundle int8 precision, CPU) each layer of each half is instead an
 int8-weight linear layer (torch's dynamic quantization, one scale per output channel), a
-quarter of the bytes a step reads, at the cost of one call per half. A state
+quarter of the bytes a step reads, at the cost of one call per half. With `vq.stream_compile`
+set (`MotionVQVAE.compile_step`) the step is compiled by torch.compile (fixed shapes: one
+graph per batch size; not with int8). A state
 (`start`) holds, per convolution, the last inputs its left padding needs: zeros at the
 start, exactly like the offline padding, so stepping code after code equals
 `Decoder.forward` over the whole sequence within float rounding (tests/test_vqvae.py).
@@ -69,15 +71,16 @@ def _layers(decoder):
     yield decoder.conv_out
 
 
-def _params_key(decoders, int8: bool = False) -> tuple:
-    return (int8, *((p.data_ptr(), p._version, p.dtype, p.device) for d in decoders for p in d.parameters()))
+def _params_key(decoders, int8: bool = False, compiled: bool = False) -> tuple:
+    return (int8, compiled,
+            *((p.data_ptr(), p._version, p.dtype, p.device) for d in decoders for p in d.parameters()))
 
 
 class StackedDecoder:
     """Every half's streaming decoder in one; see the module docstring."""
 
-    def __init__(self, decoders: list, int8: bool = False):
-        self.key = _params_key(decoders, int8)
+    def __init__(self, decoders: list, int8: bool = False, compiled: bool = False):
+        self.key = _params_key(decoders, int8, compiled)
         self.outs = [d.conv_out.out_channels for d in decoders]   # 45, 27 (or 72)
         self.depth = len(decoders[0].stages[0]["res"].blocks)
         self.stages = len(decoders[0].stages)
@@ -91,15 +94,17 @@ class StackedDecoder:
             self.layers.append(_Layer(w.contiguous(), b[:, None].contiguous(), k, dil,
                                       dil * (k - 1), convs[0].in_channels,
                                       _int8_linears(w, b[:, None]) if int8 else None))
+        if compiled:
+            self.step = torch.compile(self.step, fullgraph=True, dynamic=False)
 
     @classmethod
     def of(cls, vq) -> "StackedDecoder":
         """The stacked decoder of `vq` (cached on it while its decoders' weights stay the same)."""
         decoders = [h.decoder for h in vq.halves]
-        int8 = getattr(vq, "stream_int8", False)
+        int8, compiled = getattr(vq, "stream_int8", False), getattr(vq, "stream_compile", False)
         cached = getattr(vq, "_stacked_decoder", None)
-        if cached is None or cached.key != _params_key(decoders, int8):
-            cached = cls(decoders, int8)
+        if cached is None or cached.key != _params_key(decoders, int8, compiled):
+            cached = cls(decoders, int8, compiled)
             vq._stacked_decoder = cached
         return cached
 
@@ -112,7 +117,7 @@ class StackedDecoder:
         L = self.layers[i]
         if L.pad:
             x = torch.cat([held[i], x], 2)                                # (H, B, pad + n, C)
-            held[i] = x[:, :, x.shape[2] - L.pad:]
+            held[i] = x[:, :, x.shape[2] - L.pad:].clone(memory_format=torch.contiguous_format)  # as start()
         H, B, n = x.shape[0], x.shape[1], x.shape[2] - L.pad
         taps = x if L.kernel == 1 else torch.cat(
             [x[:, :, j * L.dilation: j * L.dilation + n] for j in range(L.kernel)], -1)  # (H, B, n, k C)

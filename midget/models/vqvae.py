@@ -313,6 +313,13 @@ class MotionVQVAE(nn.Module):
 
     # -- streaming
 
+    def compile_step(self) -> "MotionVQVAE":
+        """Compile the streaming decode step (models/stream_decoder.py) with torch.compile."""
+        if getattr(self, "stream_int8", False):
+            raise MidgetError("compile: torch's int8 layers do not compile (the decoder is int8)")
+        self.stream_compile = True
+        return self
+
     def decoder_state(self, batch: int, origin_xz: torch.Tensor | None = None) -> DecoderState:
         """A fresh streaming state: no codes heard, the root at origin_xz (B, 2) (default 0)."""
         if not self.cfg.causal:
