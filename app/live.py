@@ -45,6 +45,7 @@ class LiveOptions:
     record: str | None = None      # record from the start; sessions go under this directory
     device: object = "auto"        # where the models run (midget.device.resolve_device)
     precision: str = "fp32"        # GPT arithmetic (Bundle.set_precision)
+    compile: bool = False          # compiled model steps (Bundle.compile_step), built before the show
 
 
 RECORDINGS = "recordings"          # where `r` puts sessions when --record is not given
@@ -56,7 +57,7 @@ class LiveApp:
     def __init__(self, opts: LiveOptions, source=None):
         self.opts = opts
         self.device = resolve_device(opts.device)
-        self.bundle = load_bundle(opts.bundle, device=self.device, precision=opts.precision)
+        self.bundle = self._load(opts.bundle, opts.dancers)
         self.source = source or open_live_source(opts.input, playback=opts.playback,
                                                  blocksize=opts.blocksize, latency=opts.latency)
         self.engine = Engine(self.bundle, self.source, dancers=opts.dancers, seed=opts.seed,
@@ -107,8 +108,16 @@ class LiveApp:
                 nxt = names[(names.index(current) + 1) % len(names)] if current in names else names[0]
                 self.switch_bundle(nxt)
 
-    def switch_bundle(self, name: str) -> None:
+    def _load(self, name: str, dancers: int):
         bundle = load_bundle(name, device=self.device, precision=self.opts.precision)
+        if self.opts.compile:
+            from midget.generate import warm_up
+            print(f"compiling the steps of model {bundle.name} for {dancers} dancer(s) ...", flush=True)
+            warm_up(bundle.compile_step(), dancers, self.opts.beat_guide)
+        return bundle
+
+    def switch_bundle(self, name: str) -> None:
+        bundle = self._load(name, self.engine.session.n)
         with self._new_recording_around():  # a session has one model and one audio clock
             self.engine.stop()
             self.bundle = bundle

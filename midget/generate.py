@@ -248,6 +248,14 @@ class DanceSession:
         return self._frames(self.frontend.flush(), False)
 
 
+def warm_up(bundle: Bundle, dancers: int = 1, beat_guide: int = BEAT_GUIDE) -> None:
+    """One second of silence through a throwaway session, so that a compiled bundle
+    (`Bundle.compile_step`) builds its graphs for this number of dancers before a show starts."""
+    session = DanceSession(bundle, dancers=dancers, beat_guide=beat_guide)
+    rate = bundle.cfg.features.sample_rate
+    session.push(np.zeros(rate, np.float32), rate)
+
+
 def generate(bundle: Bundle, song, sr: int | None = None, seed: int = 0, temperature: float = 1.0,
              top_k: int | None = None, dancers: int = 1, block: int = 1 << 15,
              beat_guide: int = BEAT_GUIDE) -> Motion:

@@ -41,6 +41,24 @@ def test_live_app_controls(setup):
     assert app.engine.paused and app.hud().paused
 
 
+@pytest.mark.slow
+def test_live_compile_builds_the_graphs_before_the_show(setup):
+    """--compile: the steps are compiled at start (GPT, extractor, decoder alone and with the
+    beat-guided draws), so the show itself compiles nothing."""
+    import torch
+
+    from app.live import LiveApp, LiveOptions
+
+    torch._dynamo.reset()
+    torch._dynamo.utils.counters.clear()
+    app = LiveApp(LiveOptions(input=str(setup / "song.wav"), bundle=str(setup / "bundle"), playback=False,
+                              compile=True))
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == 4
+    with torch._dynamo.config.patch(error_on_recompile=True):
+        app.engine.run_virtual()
+    assert app.engine.pose_now().shape == (1, 24, 3) and app.engine.stats.steps > 10
+
+
 @pytest.mark.gl
 def test_live_window_plays_a_file_and_exits(setup, xvfb_display):
     env = dict(os.environ, DISPLAY=xvfb_display)
@@ -56,6 +74,7 @@ def test_live_window_plays_a_file_and_exits(setup, xvfb_display):
     (["--vmc", "localhost:99999"], "port must be 1-65535"),
     (["--dancers", "0"], "--dancers must be 1 to 64"),
     (["--latency", "soon"], "--latency 'soon'"),
+    (["--compile", "--precision", "int8"], "int8 layers do not compile"),
 ])
 def test_live_bad_options(setup, args, match, capsys):
     from app.cli import main

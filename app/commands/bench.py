@@ -120,6 +120,10 @@ def _live(args) -> int:
         bundle, what = load_bundle("default", device=args.device), "default"
     else:
         bundle, what = random_bundle("small").to(args.device), "small preset, random weights"
+    if args.compile:
+        from midget.generate import warm_up
+        warm_up(bundle.compile_step(), 1, args.beat_guide)
+        what += ", steps compiled"
     seconds = args.seconds
     print(f"live engine: {seconds:g} s of a synthetic song fed in real time (48 kHz, 256-sample blocks), "
           f"model {what} on {describe(args.device)}, lookahead {bundle.cfg.gpt.lookahead_codes}, "
@@ -174,8 +178,8 @@ def register(sub) -> None:
     p.add_argument("--train-steps", type=int, default=40,
                    help="optimiser steps a stage for the train target (default 40)")
     p.add_argument("--compile", action="store_true",
-                   help="train target: torch.compile the training step; gpt target: compiled GPT, "
-                        "extractor and decoder steps (Bundle.compile_step; not with int8)")
+                   help="train target: torch.compile the training step; gpt and live targets: "
+                        "compiled GPT, extractor and decoder steps (Bundle.compile_step; not with int8)")
     add_device_arg(p)
     p.set_defaults(func=run)
 

@@ -31,6 +31,10 @@ def register(sub) -> None:
                         "(default for r: ./recordings)")
     p.add_argument("--osc", default=None, metavar="HOST:PORT",
                    help="send joint positions and beat/BPM as plain OSC (TouchDesigner, Resolume)")
+    p.add_argument("--compile", action="store_true",
+                   help="compile the model's steps with torch.compile before the show (about a "
+                        "minute; fp32, bf16 or fp16): a faster step; adding or removing a dancer "
+                        "compiles again, and the dance holds still meanwhile")
     add_generation_args(p)
     p.set_defaults(func=run)
 
@@ -63,6 +67,8 @@ def run(args) -> int:
         print(list_devices())
         return 0
     check_generation_args(args)
+    if args.compile and args.precision == "int8":
+        raise MidgetError("--compile: torch's int8 layers do not compile; use fp32, bf16 or fp16")
     latency = args.latency if args.latency in ("low", "high") else _seconds(args.latency)
     w, h = parse_size(args.size)
     if args.vmc:
@@ -78,7 +84,7 @@ def run(args) -> int:
                        blocksize=args.blocksize, latency=latency, fullscreen=args.fullscreen,
                        width=w, height=h, vmc=args.vmc, osc=args.osc, style=style_from_args(args),
                        record=args.record, device=args.device,
-                       precision=args.precision)
+                       precision=args.precision, compile=args.compile)
     return LiveApp(opts).run()
 
 
