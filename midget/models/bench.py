@@ -83,7 +83,8 @@ class StepBench:
             self.gpt.to(PRECISIONS[precision])
         self.gpt_dtype = next(self.gpt.parameters()).dtype
         if compiled:                                 # compiled while the ring fills, before timing
-            self.gpt.compile_step(), self.music.compile_step(), self.vq.compile_step()
+            for m in (self.gpt, self.music, self.vq):
+                m.compile_step()
         self.rng = np.random.default_rng(seed)
         self.hop = cfg.features.hop
 
