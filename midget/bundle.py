@@ -95,6 +95,8 @@ class Bundle:
             if current != precision and current != "fp32":
                 raise MidgetError(f"--precision: a bundle in {current} cannot become {precision}; load it again")
             if precision == "int8" and current != "int8":
+                if self.gpt.compiled:
+                    raise MidgetError("--precision int8: the steps are compiled already; choose the precision first")
                 if device.type != "cpu":
                     raise MidgetError("--precision int8 runs on the CPU (use bf16 or fp16 on CUDA)")
                 quantize_int8(self.gpt, self.music)

@@ -79,3 +79,12 @@ def test_bad_precision_is_refused():
     if not torch.cuda.is_available():
         with pytest.raises(MidgetError, match="fp16 needs a CUDA device"):
             tiny_bundle().set_precision("fp16")
+
+
+def test_compile_and_int8_refuse_each_other():
+    with pytest.raises(MidgetError, match="int8 layers do not compile"):
+        tiny_bundle().set_precision("int8").compile_step()
+    compiled = tiny_bundle().compile_step()          # compiles lazily: nothing built yet
+    assert compiled.gpt.compiled and not tiny_bundle().gpt.compiled
+    with pytest.raises(MidgetError, match="steps are compiled already"):
+        compiled.set_precision("int8")

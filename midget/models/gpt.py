@@ -308,6 +308,10 @@ class CrossCondGPT(nn.Module):
         logits_up, logits_down = self._logits(x.view(x.shape[0], 1, self.tokens_per_step, -1))
         return logits_up[:, 0], (None if logits_down is None else logits_down[:, 0])
 
+    @property
+    def compiled(self) -> bool:
+        return self._layers_step != self._layers_step_eager
+
     def compile_step(self) -> "CrossCondGPT":
         """torch.compile the layers of `step` (one graph, compiled on the first step; the
         same results within float rounding, the tests compare them)."""
