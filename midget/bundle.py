@@ -85,11 +85,7 @@ class Bundle:
 
     def set_precision(self, precision: str) -> "Bundle":
         """Run the GPT in fp32, bf16 or fp16 (CUDA only); `DanceSession` follows it."""
-        if precision not in PRECISIONS:
-            raise MidgetError(f"--precision: expected {', '.join(PRECISIONS)}, got {precision!r}")
-        device = next(self.gpt.parameters()).device
-        if precision == "fp16" and device.type != "cuda":
-            raise MidgetError("--precision fp16 needs a CUDA device (use bf16 on the CPU)")
+        check_precision(precision, next(self.gpt.parameters()).device)
         current = self.precision
         if current == "int8" or precision == "int8":
             if current != precision and current != "fp32":
@@ -97,8 +93,6 @@ class Bundle:
             if precision == "int8" and current != "int8":
                 if self.gpt.compiled:
                     raise MidgetError("--precision int8: the steps are compiled already; choose the precision first")
-                if device.type != "cpu":
-                    raise MidgetError("--precision int8 runs on the CPU (use bf16 or fp16 on CUDA)")
                 quantize_int8(self.gpt, self.music)
                 self.vqvae.stream_int8 = True     # the live decode step (models/stream_decoder.py)
             return self
@@ -109,12 +103,23 @@ class Bundle:
         """torch.compile the streaming steps of the GPT, the music extractor and the decoder
         (each one fixed-shape graph, compiled on a session's first step: seconds, once per
         number of dancers); a session's dance is the same within float rounding. Not int8."""
-        if self.precision == "int8":
-            raise MidgetError("compile: torch's int8 layers do not compile; use fp32, bf16 or fp16")
+        check_precision(self.precision, next(self.gpt.parameters()).device, compile=True)
         for m in (self.gpt, self.music, self.vqvae):
             if hasattr(m, "compile_step"):      # the ablations' stand-ins have no streaming graph
                 m.compile_step()
         return self
+
+
+def check_precision(precision: str, device: torch.device, compile: bool = False) -> None:
+    """One-line errors for a precision (and `compile`) the device cannot run."""
+    if precision not in PRECISIONS:
+        raise MidgetError(f"--precision: expected {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision == "fp16" and device.type != "cuda":
+        raise MidgetError("--precision fp16 needs a CUDA device (use bf16 on the CPU)")
+    if precision == "int8" and device.type != "cpu":
+        raise MidgetError("--precision int8 runs on the CPU (use bf16 or fp16 on CUDA)")
+    if compile and precision == "int8":
+        raise MidgetError("--compile: torch's int8 layers do not compile; use fp32, bf16 or fp16")
 
 
 def quantize_int8(*modules: torch.nn.Module) -> None:

@@ -205,12 +205,8 @@ def run(args) -> int:
         raise MidgetError(f"--train-steps must be at least 20 (two log intervals), got {args.train_steps}")
     check_beat_guide(args)
     args.device = resolve_device(args.device)
-    if args.precision == "int8" and args.device.type != "cpu":
-        raise MidgetError("--precision int8 runs on the CPU (use bf16 or fp16 on CUDA)")
-    if args.precision == "fp16" and args.device.type != "cuda":
-        raise MidgetError("--precision fp16 needs a CUDA device (use bf16 on the CPU)")
-    if args.compile and args.precision == "int8":
-        raise MidgetError("--compile: torch's int8 layers do not compile; use it with fp32, bf16 or fp16")
+    from midget.bundle import check_precision
+    check_precision(args.precision, args.device, compile=args.compile)
     names = [n for n in TARGETS if n != "train"] if args.target == "all" else [args.target]
     rc = 0
     for name in names:

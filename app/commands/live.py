@@ -67,8 +67,8 @@ def run(args) -> int:
         print(list_devices())
         return 0
     check_generation_args(args)
-    if args.compile and args.precision == "int8":
-        raise MidgetError("--compile: torch's int8 layers do not compile; use fp32, bf16 or fp16")
+    from midget.bundle import check_precision
+    check_precision(args.precision, args.device, compile=args.compile)
     latency = args.latency if args.latency in ("low", "high") else _seconds(args.latency)
     w, h = parse_size(args.size)
     if args.vmc:

@@ -5,13 +5,8 @@ from __future__ import annotations
 
 import torch
 
-from midget.errors import MidgetError
 
-
-def compile_fixed(fn, module: torch.nn.Module, what: str):
-    """torch.compile a fixed-shape streaming step of `module` into one graph (compiled on its
-    first call). torch's int8 layers (dynamic quantization) do not compile: refused."""
-    if any(type(m).__module__.startswith("torch.ao.nn.quantized") for m in module.modules()):
-        raise MidgetError(f"compile: the {what} has int8 layers, which torch.compile does not take "
-                          "(use fp32, bf16 or fp16)")
+def compile_fixed(fn):
+    """torch.compile a fixed-shape streaming step into one graph (compiled on its first call;
+    `Bundle.compile_step` refuses int8, whose layers do not compile)."""
     return torch.compile(fn, fullgraph=True, dynamic=False)

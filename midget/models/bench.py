@@ -40,7 +40,7 @@ import torch
 
 from midget.audio.features import MusicFrontend
 from midget.beatguide import BEAT_GUIDE, guided_decode, near_beats
-from midget.bundle import PRECISIONS, Int8Linear, quantize_int8
+from midget.bundle import Bundle, Int8Linear
 from midget.config import CODE_FRAMES, ModelConfig, preset
 from midget.device import describe, synchronize
 from midget.models.gpt import CrossCondGPT, count_parameters
@@ -76,15 +76,10 @@ class StepBench:
         self.music = MusicExtractor(replace(cfg.music, in_dim=self.in_dim)).eval().to(self.device)
         self.gpt = CrossCondGPT(cfg.gpt).eval().to(self.device)
         self.gpt_params = count_parameters(self.gpt)
-        if precision == "int8":                      # as Bundle.set_precision does
-            quantize_int8(self.gpt, self.music)
-            self.vq.stream_int8 = True
-        elif precision != "fp32":
-            self.gpt.to(PRECISIONS[precision])
-        self.gpt_dtype = next(self.gpt.parameters()).dtype
+        bundle = Bundle(cfg, self.vq, self.music, self.gpt, stats={}).set_precision(precision)
         if compiled:                                 # compiled while the ring fills, before timing
-            for m in (self.gpt, self.music, self.vq):
-                m.compile_step()
+            bundle.compile_step()
+        self.gpt_dtype = next(self.gpt.parameters()).dtype
         self.rng = np.random.default_rng(seed)
         self.hop = cfg.features.hop
 
@@ -168,7 +163,7 @@ def _weight_bytes(module: torch.nn.Module, skip: tuple[str, ...] = ()) -> int:
 
 def streamed_bytes(b: StepBench) -> int:
     """Bytes of weights one step reads: extractor, GPT without its embedding tables, decoders."""
-    if getattr(b.vq, "stream_int8", False):     # the live decode step's own int8 layers
+    if b.vq.stream_int8:                        # the live decode step's own int8 layers
         decoder = sum(_weight_bytes(lin) for L in StackedDecoder.of(b.vq).layers for lin in L.int8)
     else:
         decoder = sum(_weight_bytes(h.decoder) for h in b.vq.halves)

@@ -316,7 +316,7 @@ class CrossCondGPT(nn.Module):
         """torch.compile the layers of `step` (one graph, compiled on the first step; the
         same results within float rounding, the tests compare them)."""
         from midget.models import compile_fixed
-        self._layers_step = compile_fixed(self._layers_step_eager, self, "GPT")
+        self._layers_step = compile_fixed(self._layers_step_eager)
         return self
 
 

@@ -119,7 +119,7 @@ class MusicExtractor(nn.Module):
         """torch.compile the streaming step (fixed shapes: one graph, compiled on the first
         step; the same tokens within float rounding, tests/test_music_extractor.py)."""
         from midget.models import compile_fixed
-        self._step_run = compile_fixed(self._run, self, "music extractor")
+        self._step_run = compile_fixed(self._run)
         return self
 
     def _units(self) -> list[nn.Module]:

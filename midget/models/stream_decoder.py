@@ -95,16 +95,16 @@ class StackedDecoder:
                                       dil * (k - 1), convs[0].in_channels,
                                       _int8_linears(w, b[:, None]) if int8 else None))
         if compiled:
-            self.step = torch.compile(self.step, fullgraph=True, dynamic=False)
+            from midget.models import compile_fixed
+            self.step = compile_fixed(self.step)
 
     @classmethod
     def of(cls, vq) -> "StackedDecoder":
         """The stacked decoder of `vq` (cached on it while its decoders' weights stay the same)."""
         decoders = [h.decoder for h in vq.halves]
-        int8, compiled = getattr(vq, "stream_int8", False), getattr(vq, "stream_compile", False)
         cached = getattr(vq, "_stacked_decoder", None)
-        if cached is None or cached.key != _params_key(decoders, int8, compiled):
-            cached = cls(decoders, int8, compiled)
+        if cached is None or cached.key != _params_key(decoders, vq.stream_int8, vq.stream_compile):
+            cached = cls(decoders, vq.stream_int8, vq.stream_compile)
             vq._stacked_decoder = cached
         return cached
 

@@ -218,6 +218,8 @@ class MotionVQVAE(nn.Module):
             self.body = HalfVQVAE(W.FEAT_DIM, cfg)
         self.register_buffer("feat_mean", torch.zeros(W.FEAT_DIM))
         self.register_buffer("feat_std", torch.ones(W.FEAT_DIM))
+        self.stream_int8 = False      # the streaming decode step in int8 (Bundle int8; stream_decoder.py)
+        self.stream_compile = False   # the streaming decode step compiled (compile_step)
 
     @property
     def halves(self) -> list[HalfVQVAE]:
@@ -315,8 +317,6 @@ class MotionVQVAE(nn.Module):
 
     def compile_step(self) -> "MotionVQVAE":
         """Compile the streaming decode step (models/stream_decoder.py) with torch.compile."""
-        if getattr(self, "stream_int8", False):
-            raise MidgetError("compile: torch's int8 layers do not compile (the decoder is int8)")
         self.stream_compile = True
         return self
 
