@@ -109,7 +109,7 @@ class MusicExtractor(nn.Module):
             body += [ResBlock(w, k, cfg.dilation_growth ** i, c) for i in range(cfg.depth)]
         self.body = nn.ModuleList(body)
         self.out = Conv(w, w, k, causal=c)
-        self._step_run = self._run
+        self._step_run, self.compiled = self._run, False
 
     @property
     def out_dim(self) -> int:
@@ -117,9 +117,9 @@ class MusicExtractor(nn.Module):
 
     def compile_step(self) -> "MusicExtractor":
         """torch.compile the streaming step (fixed shapes: one graph, compiled on the first
-        step; the same tokens within float rounding, tests/test_music_extractor.py)."""
+        step; a compiled session dances the eager dance, tests/test_generate.py)."""
         from midget.models import compile_fixed
-        self._step_run = compile_fixed(self._run)
+        self._step_run, self.compiled = compile_fixed(self._run), True
         return self
 
     def _units(self) -> list[nn.Module]:
@@ -167,7 +167,9 @@ class MusicExtractor(nn.Module):
             raise MidgetError(f"music features: a step takes {CODE_FRAMES} frames, "
                               f"got {feats8.shape[1]}")
         out, new_state = self._step_run(feats8, state)
-        state[:] = [h.clone(memory_format=torch.contiguous_format) for h in new_state]  # as init_state
+        if self.compiled:                     # one graph: the state keeps init_state's layout
+            new_state = [h.clone(memory_format=torch.contiguous_format) for h in new_state]
+        state[:] = new_state
         return out[:, 0]                                       # (B, width)
 
 

@@ -81,6 +81,7 @@ class StackedDecoder:
 
     def __init__(self, decoders: list, int8: bool = False, compiled: bool = False):
         self.key = _params_key(decoders, int8, compiled)
+        self.compiled = compiled
         self.outs = [d.conv_out.out_channels for d in decoders]   # 45, 27 (or 72)
         self.depth = len(decoders[0].stages[0]["res"].blocks)
         self.stages = len(decoders[0].stages)
@@ -117,7 +118,9 @@ class StackedDecoder:
         L = self.layers[i]
         if L.pad:
             x = torch.cat([held[i], x], 2)                                # (H, B, pad + n, C)
-            held[i] = x[:, :, x.shape[2] - L.pad:].clone(memory_format=torch.contiguous_format)  # as start()
+            held[i] = x[:, :, x.shape[2] - L.pad:]
+            if self.compiled:             # one graph: the held inputs keep start()'s layout
+                held[i] = held[i].clone(memory_format=torch.contiguous_format)
         H, B, n = x.shape[0], x.shape[1], x.shape[2] - L.pad
         taps = x if L.kernel == 1 else torch.cat(
             [x[:, :, j * L.dilation: j * L.dilation + n] for j in range(L.kernel)], -1)  # (H, B, n, k C)
