@@ -85,3 +85,22 @@ def test_batched_bench_step_serves_every_dancer_alike():
     assert five.shape == (5, 12, 2)
     for k in range(5):
         np.testing.assert_array_equal(five[k], one[0])
+
+
+def test_cpu_steal_is_read_from_proc_stat_lines():
+    from midget.device import cpu_times, steal_share
+    # user nice system idle iowait irq softirq steal guest guest_nice
+    before = cpu_times("cpu  100 0 20 800 10 0 5 65 40 0\n")
+    after = cpu_times("cpu  160 0 30 900 10 0 5 95 70 0\n")
+    assert before == (65, 1000) and after == (95, 1200)   # guest time is inside user already
+    assert steal_share(before, after) == pytest.approx(30 / 200)
+    assert cpu_times("intr 1 2 3") is None and steal_share(None, after) is None
+    assert steal_share(after, after) is None              # no time passed: unknown, not 0
+
+
+@pytest.mark.skipif(not __import__("os").path.exists("/proc/stat"), reason="needs Linux's /proc/stat")
+def test_bench_reports_the_cpu_time_the_hypervisor_took(capsys):
+    import json
+    assert main(["bench", "frontend", "--seconds", "0.5", "--json"]) == 0
+    last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert last["target"] == "frontend" and 0.0 <= last["cpu_steal"] <= 1.0

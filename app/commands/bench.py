@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 
 from app.commands.generate import add_beat_guide_arg, check_beat_guide
-from midget.device import add_device_arg
+from midget.device import add_device_arg, cpu_times, steal_share
 from midget.errors import MidgetError
 
 
@@ -210,5 +210,18 @@ def run(args) -> int:
     names = [n for n in TARGETS if n != "train"] if args.target == "all" else [args.target]
     rc = 0
     for name in names:
+        before = cpu_times()
         rc = max(rc, int(TARGETS[name][1](args) or 0))
+        _print_steal(args, name, steal_share(before, cpu_times()))
     return rc
+
+
+def _print_steal(args, name: str, share: float | None) -> None:
+    """How much CPU time the hypervisor took while `name` ran (Linux virtual machines)."""
+    if share is None:
+        return
+    if args.json:
+        print(json.dumps({"target": name, "cpu_steal": share}))
+        return
+    print(f"  {name}: {share:.1%} of this machine's CPU time was taken by the hypervisor (steal) while it ran"
+          + ("; the figures above are slowed by it" if share >= 0.02 else ""))
