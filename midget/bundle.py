@@ -109,6 +109,16 @@ class Bundle:
                 m.compile_step()
         return self
 
+    def seal_compiled(self) -> "Bundle":
+        """Compile nothing more: a step whose shapes have no graph yet (a number of dancers
+        the warm-up did not run) runs eagerly instead (models/__init__.py FixedStep)."""
+        from midget.models import seal_steps
+        from midget.models.stream_decoder import StackedDecoder
+        seal_steps(self.gpt, self.music)
+        if getattr(self.vqvae, "stream_compile", False):
+            seal_steps(StackedDecoder.of(self.vqvae))
+        return self
+
 
 def check_precision(precision: str, device: torch.device, compile: bool = False) -> None:
     """One-line errors for a precision (and `compile`) the device cannot run."""

@@ -250,10 +250,13 @@ class DanceSession:
 
 def warm_up(bundle: Bundle, dancers: int = 1, beat_guide: int = BEAT_GUIDE) -> None:
     """One second of silence through a throwaway session, so that a compiled bundle
-    (`Bundle.compile_step`) builds its graphs for this number of dancers before a show starts."""
+    (`Bundle.compile_step`) builds its graphs for this number of dancers before a show starts;
+    then it is sealed (`Bundle.seal_compiled`): another number of dancers later runs eager
+    steps rather than stopping the show for a compile."""
     session = DanceSession(bundle, dancers=dancers, beat_guide=beat_guide)
     rate = bundle.cfg.features.sample_rate
     session.push(np.zeros(rate, np.float32), rate)
+    bundle.seal_compiled()
 
 
 def generate(bundle: Bundle, song, sr: int | None = None, seed: int = 0, temperature: float = 1.0,

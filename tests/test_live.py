@@ -44,7 +44,8 @@ def test_live_app_controls(setup):
 @pytest.mark.slow
 def test_live_compile_builds_the_graphs_before_the_show(setup):
     """--compile: the steps are compiled at start (GPT, extractor, decoder alone and with the
-    beat-guided draws), so the show itself compiles nothing."""
+    beat-guided draws), so the show itself compiles nothing, not even when a dancer joins
+    (a number of dancers without graphs runs eager steps)."""
     import torch
 
     from app.live import LiveApp, LiveOptions
@@ -55,8 +56,12 @@ def test_live_compile_builds_the_graphs_before_the_show(setup):
                               compile=True))
     assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == 4
     with torch._dynamo.config.patch(error_on_recompile=True):
+        app.engine.run_virtual(until_s=1.0)
+        assert app.engine.pose_now().shape == (1, 24, 3) and app.engine.stats.steps > 5
+        app.on_key("add_dancer")
         app.engine.run_virtual()
-    assert app.engine.pose_now().shape == (1, 24, 3) and app.engine.stats.steps > 10
+    assert app.engine.pose_now().shape == (2, 24, 3) and app.engine.stats.steps > 5
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == 4
 
 
 @pytest.mark.gl

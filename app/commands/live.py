@@ -33,8 +33,9 @@ def register(sub) -> None:
                    help="send joint positions and beat/BPM as plain OSC (TouchDesigner, Resolume)")
     p.add_argument("--compile", action="store_true",
                    help="compile the model's steps with torch.compile before the show (about a "
-                        "minute; fp32, bf16 or fp16): a faster step; adding or removing a dancer "
-                        "compiles again, and the dance holds still meanwhile")
+                        "minute; fp32, bf16 or fp16): a faster step for the starting number of "
+                        "dancers; a number added or removed in the show runs uncompiled steps "
+                        "(a compile then would stop the dance for half a minute)")
     add_generation_args(p)
     p.set_defaults(func=run)
 

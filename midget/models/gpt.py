@@ -310,13 +310,15 @@ class CrossCondGPT(nn.Module):
 
     @property
     def compiled(self) -> bool:
-        return self._layers_step != self._layers_step_eager
+        from midget.models import FixedStep
+        return isinstance(self._layers_step, FixedStep)
 
     def compile_step(self) -> "CrossCondGPT":
-        """torch.compile the layers of `step` (one graph, compiled on the first step; the
-        same results within float rounding, the tests compare them)."""
-        from midget.models import compile_fixed
-        self._layers_step = compile_fixed(self._layers_step_eager)
+        """torch.compile the layers of `step` (one graph per batch size, compiled on its
+        first step: models/__init__.py FixedStep; the same results within float rounding,
+        the tests compare them)."""
+        from midget.models import FixedStep
+        self._layers_step = FixedStep(self._layers_step_eager)
         return self
 
 

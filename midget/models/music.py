@@ -118,8 +118,8 @@ class MusicExtractor(nn.Module):
     def compile_step(self) -> "MusicExtractor":
         """torch.compile the streaming step (fixed shapes: one graph, compiled on the first
         step; a compiled session dances the eager dance, tests/test_generate.py)."""
-        from midget.models import compile_fixed
-        self._step_run, self.compiled = compile_fixed(self._run), True
+        from midget.models import FixedStep
+        self._step_run, self.compiled = FixedStep(self._run), True
         return self
 
     def _units(self) -> list[nn.Module]:

@@ -96,8 +96,8 @@ class StackedDecoder:
                                       dil * (k - 1), convs[0].in_channels,
                                       _int8_linears(w, b[:, None]) if int8 else None))
         if compiled:
-            from midget.models import compile_fixed
-            self.step = compile_fixed(self.step)
+            from midget.models import FixedStep
+            self.step = FixedStep(self.step)
 
     @classmethod
     def of(cls, vq) -> "StackedDecoder":
