@@ -163,6 +163,31 @@ def test_beat_flag_stats_known_answer():
 
 # ------------------------------------------------------------------ pitch, silence, robustness
 
+@pytest.mark.parametrize("signal", ["song", "silence"])
+def test_mel_and_mfcc_equal_aubios_own_objects(signal):
+    """The one-product band features against aubio.filterbank and aubio.mfcc fed the same
+    spectra (the frontend's DC-blocked hops through aubio.pvoc, at the internal rate)."""
+    import aubio
+
+    from midget.audio.features import MFCC_FILTERS, MEL_FLOOR, dc_block
+    from midget.audio.io import resample
+    from midget.data.synthetic import render_song
+
+    sr, hop, win = CFG.sample_rate, CFG.hop, CFG.win
+    x = resample(*render_song("house", 3.0, seed=0), sr) if signal == "song" else np.zeros(sr, np.float32)
+    F = MusicFrontend().extract(x, sr)
+    pvoc, mel = aubio.pvoc(win, hop), aubio.filterbank(CFG.n_mels, win)
+    mel.set_mel_coeffs(float(sr), float(CFG.mel_fmin), float(min(CFG.mel_fmax, sr / 2)))
+    mfcc, state = aubio.mfcc(win, MFCC_FILTERS, CFG.n_mfcc, sr), np.zeros(1)
+    for t in range(len(x) // hop):
+        h, state = dc_block(x[t * hop:(t + 1) * hop], state)
+        spec = pvoc(h)
+        np.testing.assert_allclose(F[t, :CFG.n_mels], np.log10(np.maximum(mel(spec), MEL_FLOOR)),
+                                   rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(F[t, col("mfcc_00"):col("mfcc_00") + CFG.n_mfcc], mfcc(spec),
+                                   rtol=1e-5, atol=1e-4)
+
+
 @pytest.mark.parametrize("freq,pc", [(440.0, "A"), (523.25, "C"), (349.23, "F")])
 def test_sine_peaks_its_chroma_bin(freq, pc):
     F = MusicFrontend().extract(sine(freq, 2.0, 44100), 44100)

@@ -85,12 +85,17 @@ def stream(fe, x, sr, rng, max_seconds=2.0):
 
 def test_default_features_are_unchanged(data_dir):
     # recorded from the frontend before the "pll" tracker existed (tests/data/README.md):
-    # a saved model's FeatureConfig lacks `beat_tracker` and must get these very numbers
+    # a saved model's FeatureConfig lacks `beat_tracker` and must get these very numbers.
+    # The mel and MFCC bands have since been one matrix product with aubio's coefficients
+    # instead of aubio's per-band loops: those columns (and the MFCC deltas) agree within
+    # float32 rounding, every other column bit for bit.
     expected = np.load(data_dir / EXPECTED)
     got = MusicFrontend(FeatureConfig()).extract(reference_song(), 44100)
     assert got.shape == expected.shape == (720, 116)
     assert np.array_equal(got[:, col(BEAT_FLAG)], expected[:, col(BEAT_FLAG)])
-    assert np.array_equal(got, expected)
+    bands = slice(0, col("chroma_C"))                  # mel, mfcc, dmfcc
+    np.testing.assert_allclose(got[:, bands], expected[:, bands], rtol=1e-6, atol=2e-5)
+    assert np.array_equal(got[:, bands.stop:], expected[:, bands.stop:])
 
 
 def test_beat_tracker_field_is_checked_and_optional():

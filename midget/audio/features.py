@@ -15,7 +15,9 @@ the training stage computes statistics and stores them with the model.
 - ``mel_00..``  log10 mel band energies (aubio.filterbank, n_mels triangular
   bands from mel_fmin to mel_fmax over the magnitude spectrum of a 2048-sample
   Hann window); floor 1e-5, so digital silence reads -5.
-- ``mfcc_00..`` n_mfcc MFCCs (aubio.mfcc: 40 Slaney bands, log, DCT).
+- ``mfcc_00..`` n_mfcc MFCCs (aubio.mfcc: 40 Slaney bands, log10, DCT). Both band sets are
+  one matrix product with aubio's own coefficients (`band_weights`), equal to aubio's
+  objects within float rounding and a quarter of their cost.
 - ``dmfcc_00..`` causal MFCC deltas: the standard +-2-frame regression slope
   evaluated at t - 2, i.e. (2 (c[t] - c[t-4]) + (c[t-1] - c[t-3])) / 10; the
   history starts filled with the first frame.
@@ -101,6 +103,7 @@ CHROMA_FMIN, CHROMA_FMAX = 65.0, 4200.0
 DC_CUTOFF_HZ = 20.0
 ENVELOPE_FLOOR = 1e-6       # mean square onset-envelope deviation below which the tempogram is 0
 MFCC_FILTERS = 40
+MFCC_LOG_FLOOR = 2e-42      # aubio's VERY_SMALL_NUMBER: log10 of the MFCC bands floors here
 BEAT_FLAG = "beat"
 ONSET_FLAG = "onset"
 BEAT_TRACKERS = ("grid", "pll")   # FeatureConfig.beat_tracker
@@ -175,6 +178,27 @@ def chroma_weights(sr: int, win: int, fmin: float = CHROMA_FMIN,
     return w.astype(np.float32)
 
 
+def band_weights(cfg: FeatureConfig) -> tuple[np.ndarray, np.ndarray]:
+    """aubio's filterbanks as one (n_mels + 40, win//2 + 1) float32 matrix, and its MFCC DCT.
+
+    Rows [0, n_mels): the log-mel bands (aubio.filterbank.set_mel_coeffs); the rest: the 40
+    Slaney bands of aubio.mfcc. `dct` (n_mfcc, 40) holds aubio.dct's outputs for unit inputs,
+    so `dct @ log10(max(bands, MFCC_LOG_FLOOR))` is aubio.mfcc (it has no power or scale step
+    by default). One product gives every band a frame needs; aubio's per-band loops cost
+    about 100 us a frame.
+    """
+    sr = float(cfg.sample_rate)
+    mel = aubio.filterbank(cfg.n_mels, cfg.win)
+    mel.set_mel_coeffs(sr, float(cfg.mel_fmin), float(min(cfg.mel_fmax, sr / 2)))
+    slaney = aubio.filterbank(MFCC_FILTERS, cfg.win)
+    slaney.set_mel_coeffs_slaney(sr)
+    bands = np.concatenate([mel.get_coeffs(), slaney.get_coeffs()]).astype(np.float32)
+    dct = aubio.dct(MFCC_FILTERS)
+    unit = np.eye(MFCC_FILTERS, dtype=np.float32)
+    basis = np.stack([np.array(dct(unit[i])) for i in range(MFCC_FILTERS)], 1)   # (40, 40)
+    return np.ascontiguousarray(bands), np.ascontiguousarray(basis[:cfg.n_mfcc], np.float32)
+
+
 def tempogram_lags(cfg: FeatureConfig) -> tuple[np.ndarray, np.ndarray]:
     """Integer frame lags covering bpm_max..bpm_min and the (bins, lags) interpolation.
 
@@ -243,6 +267,7 @@ class MusicFrontend:
         self.dim = len(self.names)
         self.fps = cfg.fps
         self._chroma_w = chroma_weights(cfg.sample_rate, cfg.win)
+        self._bands, self._dct = band_weights(cfg)
         self._lags, self._lag_interp = tempogram_lags(cfg)
         self._tg_win = int(round(cfg.tempogram_seconds * cfg.fps))
         self._max_lag = int(self._lags[-1])
@@ -265,9 +290,6 @@ class MusicFrontend:
         cfg, hop = self.cfg, self.cfg.hop
         sr = cfg.sample_rate
         self._pvoc = aubio.pvoc(cfg.win, hop)
-        self._mel = aubio.filterbank(cfg.n_mels, cfg.win)
-        self._mel.set_mel_coeffs(float(sr), float(cfg.mel_fmin), float(min(cfg.mel_fmax, sr / 2)))
-        self._mfcc = aubio.mfcc(cfg.win, MFCC_FILTERS, cfg.n_mfcc, sr)
         self._onset = aubio.onset(cfg.onset_method, 2 * hop, hop, sr)
         self._onset.set_silence(float("-inf"))       # silence gating is done here (see _gate)
         self._tempo = aubio.tempo(cfg.tempo_method, 2 * hop, hop, sr)
@@ -398,8 +420,10 @@ class MusicFrontend:
         """All features of one hop `x` (float32, (hop,)) into `row` (D,)."""
         x, self._dc_state = dc_block(x, self._dc_state)
         spec = self._pvoc(x)
-        row[self._c_mel] = np.log10(np.maximum(self._mel(spec), MEL_FLOOR))
-        mfcc = self._mfcc(spec)
+        bands = self._bands @ spec.norm                                  # (n_mels + 40,)
+        n_mels = self.cfg.n_mels
+        row[self._c_mel] = np.log10(np.maximum(bands[:n_mels], MEL_FLOOR))
+        mfcc = self._dct @ np.log10(np.maximum(bands[n_mels:], np.float32(MFCC_LOG_FLOOR)))
         row[self._c_mfcc] = mfcc
         row[self._c_dmfcc] = self._delta(mfcc)
         row[self._c_chroma] = self._chroma(spec.norm)
