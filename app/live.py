@@ -3,13 +3,16 @@
 `LiveApp` is the composition root of `midget live`: it opens the source and the model,
 starts the engine's worker thread and runs the render loop in the main thread. The
 loop only reads: the engine's timeline (pose at the audio clock) and its statistics
-for the HUD; key actions change the engine between frames. Avatar senders get one
+for the HUD; key actions change the engine between frames. Another model is loaded (and,
+with --compile, compiled) on a loader thread while the show goes on, and swapped in
+between frames once it is ready. Avatar senders get one
 frame per rendered frame and never block (UDP, non-blocking).
 """
 
 from __future__ import annotations
 
 import contextlib
+import threading
 import time
 from dataclasses import dataclass
 
@@ -51,6 +54,25 @@ class LiveOptions:
 RECORDINGS = "recordings"          # where `r` puts sessions when --record is not given
 
 
+class _Loader:
+    """One model load on its own thread: `done` is set with `result` or `error` (one line)."""
+
+    def __init__(self, name: str, load):
+        self.name, self.result, self.error = name, None, None
+        self.done = threading.Event()
+        threading.Thread(target=self._run, args=(load,), name="midget-model-loader", daemon=True).start()
+
+    def _run(self, load) -> None:
+        try:
+            self.result = load()
+        except MidgetError as exc:
+            self.error = str(exc)
+        except Exception as exc:  # noqa: BLE001 (a show goes on; the HUD says what failed)
+            self.error = f"{type(exc).__name__}: {exc}"
+        finally:
+            self.done.set()
+
+
 class LiveApp:
     """`source`: an already opened source (default: `opts.input`, reopened if it goes away)."""
 
@@ -73,6 +95,7 @@ class LiveApp:
         self._message_until = 0.0
         self.recorder = None
         self._recorders = []           # every recorder started, to wait for their outputs at exit
+        self._loading: _Loader | None = None   # a model being loaded for switch_bundle
 
     # ------------------------------------------------------------------ controls
 
@@ -117,15 +140,39 @@ class LiveApp:
         return bundle
 
     def switch_bundle(self, name: str) -> None:
-        bundle = self._load(name, self.engine.session.n)
+        """Load model `name` on a loader thread (with --compile, compiled and warmed there too,
+        which takes seconds to a minute) while the current one keeps dancing; `poll` swaps it in."""
+        if self._loading is not None:
+            self.say(f"still loading model {self._loading.name}")
+            return
+        dancers = self.engine.session.n
+        self._loading = _Loader(name, lambda: self._load(name, dancers))
+        self.say(f"loading model {name} ...", 120.0)
+
+    @property
+    def loading(self) -> str | None:
+        """The name of the model being loaded, if one is."""
+        return None if self._loading is None else self._loading.name
+
+    def poll(self) -> bool:
+        """Between frames: swap in the model the loader has finished (or say why it could not
+        be loaded; the show keeps the current one). True when a model was swapped in."""
+        job = self._loading
+        if job is None or not job.done.is_set():
+            return False
+        self._loading = None
+        if job.error is not None:
+            self.say(f"model {job.name} not loaded: {job.error}", 6.0)
+            return False
         with self._new_recording_around():  # a session has one model and one audio clock
             self.engine.stop()
-            self.bundle = bundle
-            self.engine = Engine(bundle, self.source, dancers=self.engine.session.n, seed=self.opts.seed,
+            self.bundle = job.result
+            self.engine = Engine(self.bundle, self.source, dancers=self.engine.session.n, seed=self.opts.seed,
                                  temperature=self.engine.session.temperature, top_k=self.opts.top_k,
                                  beat_guide=self.opts.beat_guide)
             self.engine.start()
-        self.say(f"model {name}")
+        self.say(f"model {job.name}")
+        return True
 
     # ------------------------------------------------------------------ recording
 
@@ -201,6 +248,7 @@ class LiveApp:
             with Window(self.opts.width, self.opts.height, on_key=self.on_key,
                         style=self.opts.style, fullscreen=self.opts.fullscreen) as win:
                 while True:
+                    self.poll()
                     poses = self.engine.pose_now()
                     shown = [] if poses is None else list(poses)
                     if shown:

@@ -41,6 +41,39 @@ def test_live_app_controls(setup):
     assert app.engine.paused and app.hud().paused
 
 
+def _poll_until_swapped(app, seconds=60.0):
+    import time
+    deadline = time.monotonic() + seconds
+    while app.loading and time.monotonic() < deadline:
+        if app.poll():
+            return True
+        time.sleep(0.01)
+    return app.poll()
+
+
+def test_model_switch_loads_beside_the_show_and_swaps_between_frames(setup, tmp_path):
+    from app.live import LiveApp, LiveOptions
+
+    app = LiveApp(LiveOptions(input=str(setup / "song.wav"), bundle=str(setup / "bundle"), playback=False))
+    first = app.engine
+    first.run_virtual(until_s=0.5)
+    app.switch_bundle(str(setup / "bundle"))
+    assert app.loading == str(setup / "bundle") and "loading model" in app.hud().message
+    assert app.engine is first                          # the current model dances on meanwhile
+    app.switch_bundle(str(setup / "bundle"))
+    assert "still loading" in app.hud().message
+    try:
+        assert _poll_until_swapped(app)
+        assert app.engine is not first and app.loading is None and app.hud().message.startswith("model ")
+        app.switch_bundle(str(tmp_path / "nothing-here"))
+        assert not _poll_until_swapped(app) and app.loading is None
+        msg = app.hud().message
+        assert msg.startswith(f"model {tmp_path / 'nothing-here'} not loaded: ") and "\n" not in msg
+        assert app.bundle.path == setup / "bundle"      # the show kept its model
+    finally:
+        app.engine.stop()
+
+
 @pytest.mark.slow
 def test_live_compile_builds_the_graphs_before_the_show(setup):
     """--compile: the steps are compiled at start (GPT, extractor, decoder alone and with the
