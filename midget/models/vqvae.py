@@ -336,8 +336,9 @@ class MotionVQVAE(nn.Module):
         q = torch.stack([half.quantizer.lookup(c[:, None])  # (H, B, 1, D)
                          for half, c in zip(self.halves, (code_up, code_down))])
         x = torch.cat(state.decoder.step(state.held, q), -1)  # (B, 8, 72)
-        joints = self.features_to_joints(x, state.root_xz)  # (B, 8, 24, 3)
-        vel_xz = W.features_to_raw(self.normalisation.invert(x.float()))[:, :, 0, [0, 2]]  # (B, 8, 2)
+        raw = W.features_to_raw(self.normalisation.invert(x.float()))  # (B, 8, 24, 3), as features_to_joints
+        joints = W.raw_to_joints(raw, state.root_xz)  # (B, 8, 24, 3)
+        vel_xz = raw[:, :, 0, [0, 2]]  # (B, 8, 2)
         state.root_xz = state.root_xz + vel_xz.double().sum(1)
         state.steps += 1
         return joints, state
