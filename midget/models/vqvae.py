@@ -186,7 +186,7 @@ class DecoderState:
     def select(self, rows: torch.Tensor) -> "DecoderState":
         """The states of the given streams (rows (B',) indices), in that order."""
         return DecoderState(self.root_xz[rows], self.steps, self.decoder,
-                            [None if h is None else h[:, rows] for h in self.held])
+                            [None if h is None else h.index_select(1, rows) for h in self.held])
 
 
 @dataclass
