@@ -112,11 +112,9 @@ class Bundle:
     def seal_compiled(self) -> "Bundle":
         """Compile nothing more: a step whose shapes have no graph yet (a number of dancers
         the warm-up did not run) runs eagerly instead (models/__init__.py FixedStep)."""
-        from midget.models import seal_steps
-        from midget.models.stream_decoder import StackedDecoder
-        seal_steps(self.gpt, self.music)
-        if getattr(self.vqvae, "stream_compile", False):
-            seal_steps(StackedDecoder.of(self.vqvae))
+        for m in (self.gpt, self.music, self.vqvae):
+            if hasattr(m, "seal_step"):         # as compile_step: the ablations' stand-ins have none
+                m.seal_step()
         return self
 
 

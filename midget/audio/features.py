@@ -421,9 +421,8 @@ class MusicFrontend:
         x, self._dc_state = dc_block(x, self._dc_state)
         spec = self._pvoc(x)
         bands = self._bands @ spec.norm                                  # (n_mels + 40,)
-        n_mels = self.cfg.n_mels
-        row[self._c_mel] = np.log10(np.maximum(bands[:n_mels], MEL_FLOOR))
-        mfcc = self._dct @ np.log10(np.maximum(bands[n_mels:], np.float32(MFCC_LOG_FLOOR)))
+        row[self._c_mel] = np.log10(np.maximum(bands[self._c_mel], MEL_FLOOR))
+        mfcc = self._dct @ np.log10(np.maximum(bands[self._c_mel.stop:], np.float32(MFCC_LOG_FLOOR)))
         row[self._c_mfcc] = mfcc
         row[self._c_dmfcc] = self._delta(mfcc)
         row[self._c_chroma] = self._chroma(spec.norm)

@@ -321,6 +321,11 @@ class CrossCondGPT(nn.Module):
         self._layers_step = FixedStep(self._layers_step_eager)
         return self
 
+    def seal_step(self) -> None:
+        """Compile no more graphs (models/__init__.py FixedStep.seal)."""
+        from midget.models import seal_steps
+        seal_steps(self)
+
 
 def _check_config(cfg: GPTConfig) -> None:
     problems = []

@@ -122,6 +122,11 @@ class MusicExtractor(nn.Module):
         self._step_run, self.compiled = FixedStep(self._run), True
         return self
 
+    def seal_step(self) -> None:
+        """Compile no more graphs (models/__init__.py FixedStep.seal)."""
+        from midget.models import seal_steps
+        seal_steps(self)
+
     def _units(self) -> list[nn.Module]:
         """The streamable layers in order; the streaming state has one entry per unit."""
         return [self.inp, *self.body, self.out]

@@ -320,6 +320,12 @@ class MotionVQVAE(nn.Module):
         self.stream_compile = True
         return self
 
+    def seal_step(self) -> None:
+        """Compile no more graphs of the streaming decode step (models/__init__.py FixedStep.seal)."""
+        if self.stream_compile:
+            from midget.models import seal_steps
+            seal_steps(StackedDecoder.of(self))
+
     def decoder_state(self, batch: int, origin_xz: torch.Tensor | None = None) -> DecoderState:
         """A fresh streaming state: no codes heard, the root at origin_xz (B, 2) (default 0)."""
         if not self.cfg.causal:
