@@ -13,6 +13,14 @@ the ring), the session catches up by generating only the newest chunk of the bac
 and counting the skipped ones (`dropped`); the timeline holds the last pose over the
 gap. Nothing ever blocks the audio callback or the render loop.
 
+Rotations. A rigged model (`vqvae.pose = "rotations"`, `Engine.rigged`) emits each chunk's
+local joint rotations beside its joints; the timeline keeps them frame by frame with the
+joints, so whoever takes poses from it (the VMC sender) gets the model's own rotations and
+needs no IK. Between two frames such a pose is interpolated as a pose on the skeleton (each
+local rotation along the shortest arc, the root linearly, the joints their forward
+kinematics), so the bones keep SMPL's length at every instant; a "joints" model's joints are
+interpolated linearly, as always. The recorder takes the rotations from the chunks themselves.
+
 Virtual time. `run_virtual()` pulls the source block by block with no device and no
 clock, as fast as the CPU allows; the timeline then equals offline `generate()` of the
 same audio and seed (the test of the one-path invariant).
@@ -44,12 +52,28 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
+from midget import skeleton as sk
 from midget.audio.features import bpm_of
 from midget.bundle import Bundle
 from midget.config import CODE_FRAMES, FPS
 from midget.beatguide import BEAT_GUIDE
+from midget.errors import MidgetError
 from midget.generate import DanceSession, PoseChunk
+
+
+def interpolate_pose(rot_a: np.ndarray, rot_b: np.ndarray, root_a: np.ndarray, root_b: np.ndarray,
+                     w: float) -> tuple[np.ndarray, np.ndarray]:
+    """The pose a fraction `w` of the way from pose a to pose b, on SMPL's skeleton: local
+    rotations (..., 24, 3, 3) along the shortest arc (R_a exp(w log(R_a^T R_b))), the root
+    (..., 3) linearly. Returns (joints (..., 24, 3) float32, rotations (..., 24, 3, 3) float32)."""
+    ra = torch.as_tensor(rot_a, dtype=torch.float64)                          # (..., 24, 3, 3)
+    rb = torch.as_tensor(rot_b, dtype=torch.float64)
+    step = sk.matrix_to_axis_angle(ra.transpose(-1, -2) @ rb)                 # (..., 24, 3)
+    rot = ra @ sk.axis_angle_to_matrix(w * step)                              # (..., 24, 3, 3)
+    root = (1 - w) * torch.as_tensor(root_a, dtype=torch.float64) + w * torch.as_tensor(root_b, dtype=torch.float64)
+    return sk.fk(rot, root).float().numpy(), rot.float().numpy()
 
 
 class Timeline:
@@ -57,11 +81,16 @@ class Timeline:
 
     Bounded ring storage (constant memory for sessions of any length). Gaps (dropped
     chunks) are filled by holding the last pose, so every frame up to `end` is defined.
+    `rotations=True` (a rigged model) keeps each frame's local rotations beside its joints:
+    every chunk must then bring them, and poses between frames are interpolated on the
+    skeleton (`interpolate_pose`).
     """
 
-    def __init__(self, dancers: int, seconds: float = 20.0):
+    def __init__(self, dancers: int, seconds: float = 20.0, rotations: bool = False):
         self.cap = int(seconds * FPS)
         self.frames = np.zeros((self.cap, dancers, 24, 3), np.float32)
+        self.rotations = (np.zeros((self.cap, dancers, 24, 3, 3), np.float32)    # (cap, N, 24, 3, 3)
+                          if rotations else None)
         self.end = 0                     # one past the newest frame written
         self.first = 0                   # the first frame written (a timeline may start mid-show)
         self.lock = threading.Lock()
@@ -74,15 +103,23 @@ class Timeline:
         """Write a chunk at its frames (+ `offset`: where its session started on the clock)."""
         start = chunk.start_frame + offset
         data = np.swapaxes(chunk.joints, 0, 1)           # (8, N, 24, 3)
+        rots = None
+        if self.rotations is not None:
+            if chunk.rotations is None:
+                raise MidgetError(f"chunk {chunk.index} has no rotations, but its timeline is a rigged model's")
+            rots = np.swapaxes(chunk.rotations, 0, 1)    # (8, N, 24, 3, 3)
         with self.lock:
             if self.end == 0:
                 self.first = start
             if start > self.end and self.end > 0:         # hold the last pose over a gap
-                last = self.frames[(self.end - 1) % self.cap].copy()
-                for f in range(self.end, start):
-                    self.frames[f % self.cap] = last
+                gap = np.arange(self.end, start) % self.cap
+                self.frames[gap] = self.frames[(self.end - 1) % self.cap].copy()
+                if rots is not None:
+                    self.rotations[gap] = self.rotations[(self.end - 1) % self.cap].copy()
             idx = np.arange(start, start + len(data)) % self.cap
             self.frames[idx] = data
+            if rots is not None:
+                self.rotations[idx] = rots
             self.end = max(self.end, start + len(data))
 
     def pose_at(self, frame: float) -> np.ndarray | None:
@@ -93,24 +130,46 @@ class Timeline:
     def sample(self, frame: float) -> tuple[np.ndarray | None, float]:
         """(`pose_at(frame)`, held): `held` > 0 is how many frames `frame` lies beyond the
         newest one, whose pose then stands in for it (its chunk is late); 0 otherwise."""
+        pose, _, held = self.sample_pose(frame)
+        return pose, held
+
+    def sample_pose(self, frame: float) -> tuple[np.ndarray | None, np.ndarray | None, float]:
+        """(joints (N, 24, 3), local rotations (N, 24, 3, 3) or None, held) at a fractional
+        frame, as `sample`. With rotations (a rigged model) a pose between two frames is
+        interpolated on the skeleton (`interpolate_pose`), so its joints are the forward
+        kinematics of its rotations; at a whole frame both are the model's own."""
         with self.lock:
             if self.end == 0:
-                return None, 0.0
+                return None, None, 0.0
             held = max(0.0, frame - (self.end - 1))
             lo_limit = max(self.first, self.end - self.cap)
             f = min(max(frame, lo_limit), self.end - 1)
             i = int(np.floor(f))
             w = f - i
-            a = self.frames[i % self.cap]
+            a = self.frames[i % self.cap].copy()
+            ra = None if self.rotations is None else self.rotations[i % self.cap].copy()
             if w == 0 or i + 1 >= self.end:
-                return a.copy(), held
-            return (1 - w) * a + w * self.frames[(i + 1) % self.cap], held
+                return a, ra, held
+            b = self.frames[(i + 1) % self.cap].copy()
+            rb = None if self.rotations is None else self.rotations[(i + 1) % self.cap].copy()
+        if ra is None:
+            return (1 - w) * a + w * b, None, held
+        joints, rot = interpolate_pose(ra, rb, a[:, 0], b[:, 0], w)              # (N, 24, 3), (N, 24, 3, 3)
+        return joints, rot, held
 
     def window(self, start: int, stop: int) -> np.ndarray:
         """Frames [start, stop) as (N, T, 24, 3) (they must still be in the ring)."""
         with self.lock:
             idx = np.arange(start, stop) % self.cap
             return np.swapaxes(self.frames[idx], 0, 1).copy()
+
+    def rotation_window(self, start: int, stop: int) -> np.ndarray | None:
+        """The local rotations of frames [start, stop) as (N, T, 24, 3, 3); None without rotations."""
+        if self.rotations is None:
+            return None
+        with self.lock:
+            idx = np.arange(start, stop) % self.cap
+            return np.swapaxes(self.rotations[idx], 0, 1).copy()
 
 
 @dataclass
@@ -146,7 +205,8 @@ class Engine:
         self.bundle, self.source = bundle, source
         self.session = DanceSession(bundle, seed=seed, temperature=temperature, top_k=top_k,
                                     dancers=dancers, beat_guide=beat_guide)
-        self.timeline = Timeline(dancers)
+        self.rigged = bundle.cfg.vqvae.pose == "rotations"   # chunks bring their local rotations
+        self.timeline = Timeline(dancers, rotations=self.rigged)
         # the session starts at the ring's read position: an engine built mid-stream
         # (another model) keeps the dance on the audio clock
         self._consumed = source.ring.read_pos      # samples of the clock fed to the session
@@ -213,11 +273,13 @@ class Engine:
         return chunks
 
     def _checked(self, chunks: list[PoseChunk]) -> list[PoseChunk]:
-        """Chunks up to the first with non-finite joints; from there on, a new dance."""
+        """Chunks up to the first with non-finite joints (or rotations); from there on, a new dance."""
         for i, c in enumerate(chunks):
-            if not np.isfinite(c.joints).all():
+            bad = ("joints" if not np.isfinite(c.joints).all() else
+                   "rotations" if c.rotations is not None and not np.isfinite(c.rotations).all() else None)
+            if bad:
                 self.stats.bad_chunks += len(chunks) - i
-                self.stats.last_error = f"non-finite joints in chunk {c.index}"
+                self.stats.last_error = f"non-finite {bad} in chunk {c.index}"
                 self.session.new_dance(self.session.seed + 1)
                 return chunks[:i]
         return chunks
@@ -338,12 +400,18 @@ class Engine:
         """(N, 24, 3) for the renderer: the pose at the audio clock minus the display delay.
         A pose asked for beyond the newest generated frame is the newest one held: while the
         dance runs (not paused) that is a late frame, a visible fault, counted in the stats."""
-        pose, held = self.timeline.sample(self.display_time() * FPS)
+        return self.pose_rotations_now()[0]
+
+    def pose_rotations_now(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(`pose_now()`, its local rotations (N, 24, 3, 3)): one sample of the timeline for
+        the window and the avatar senders alike. The rotations are a rigged model's own (the
+        joints are their forward kinematics); None for a "joints" model."""
+        pose, rot, held = self.timeline.sample_pose(self.display_time() * FPS)
         if held > 0 and not self.paused:
             s = self.stats
             s.late_frames += 1
             s.late_hold_ms = max(s.late_hold_ms, held * 1000.0 / FPS)
-        return pose
+        return pose, rot
 
     def toggle_pause(self) -> None:
         self.paused = not self.paused
@@ -358,4 +426,4 @@ class Engine:
     def set_dancers(self, n: int) -> None:
         with self._lock:
             self.session.new_dance(dancers=n)
-            self.timeline = Timeline(n)
+            self.timeline = Timeline(n, rotations=self.rigged)

@@ -1,10 +1,13 @@
 import numpy as np
 import pytest
+import torch
 
 from app.audio_input import ArraySource
 from app.engine import Engine, Timeline
 from conftest import tiny_bundle
+from midget import skeleton as sk
 from midget.audio.signals import click_track
+from midget.errors import MidgetError
 from midget.generate import PoseChunk, generate
 
 
@@ -40,6 +43,10 @@ def test_engine_in_virtual_time_equals_offline_generate(bundle):
     got = eng.timeline.window(0, offline.frames)[0]
     np.testing.assert_array_equal(got, offline.joints)
     assert eng.stats.steps > 0 and eng.stats.dropped == 0 and eng.stats.bpm >= 0
+    # a "joints" model: no rotations anywhere, its consumers solve IK as before
+    assert not eng.rigged and eng.timeline.rotations is None and eng.timeline.rotation_window(0, 8) is None
+    pose, rot = eng.pose_rotations_now()
+    assert pose.shape == (1, 24, 3) and rot is None
 
 
 def test_engine_on_the_audio_clock_in_real_time(bundle):
@@ -133,3 +140,84 @@ def test_the_next_step_is_due_one_chunk_of_audio_after_the_last(bundle):
     assert eng.stats.steps == steps + 1 and eng.step_due_in_s() == pytest.approx(8 / 60)
     eng.toggle_pause()
     assert eng.step_due_in_s() is None
+
+
+# ----------------------------------------------------------------------------- a rigged model
+
+def turn(axis: int, degrees: float) -> np.ndarray:
+    aa = np.zeros(3)
+    aa[axis] = np.radians(degrees)
+    return sk.axis_angle_to_matrix(torch.as_tensor(aa)).numpy()
+
+
+def rig_chunk(index: int, rotations: np.ndarray, root) -> PoseChunk:
+    """A rigged model's chunk of 8 equal frames: local rotations (24, 3, 3) and their FK on `root`."""
+    rot = np.repeat(rotations[None, None], 8, 1).astype(np.float32)                 # (1, 8, 24, 3, 3)
+    root = np.tile(np.asarray(root, np.float64), (1, 8, 1))                            # (1, 8, 3)
+    joints = sk.fk(torch.as_tensor(rot, dtype=torch.float64), torch.as_tensor(root)).float().numpy()
+    return PoseChunk(index, joints, np.zeros(1, int), np.zeros(1, int), rot)
+
+
+def bones(joints: np.ndarray) -> np.ndarray:
+    """(..., 24, 3) -> (..., 23) bone lengths."""
+    return np.stack([np.linalg.norm(joints[..., j, :] - joints[..., p, :], axis=-1)
+                     for j, p in enumerate(sk.PARENTS) if p >= 0], -1)
+
+
+def test_a_rigged_timeline_keeps_rotations_and_interpolates_on_the_skeleton():
+    tl = Timeline(dancers=1, seconds=1.0, rotations=True)
+    rest = np.repeat(np.eye(3)[None], 24, 0)                                          # (24, 3, 3)
+    bent = rest.copy()
+    bent[0] = turn(1, 90.0)                                                           # the body turned 90 deg about +y
+    bent[18] = turn(1, 60.0)                                                          # the left elbow bent 60 deg
+    a, b = rig_chunk(0, rest, [0.0, 0.9, 0.0]), rig_chunk(1, bent, [1.0, 0.9, 0.0])
+    tl.add(a)
+    tl.add(b)
+    # a whole frame: the chunk's own joints and rotations
+    joints, rot, held = tl.sample_pose(9.0)
+    assert held == 0.0 and np.array_equal(joints, b.joints[:, 1]) and np.array_equal(rot, b.rotations[:, 1])
+    # halfway from frame 7 (rest) to frame 8 (bent): every rotation half way along its arc, the
+    # root half way, the joints their forward kinematics
+    joints, rot, held = tl.sample_pose(7.5)
+    want = rest.copy()
+    want[0], want[18] = turn(1, 45.0), turn(1, 30.0)
+    np.testing.assert_allclose(rot[0], want, atol=1e-6)
+    want_joints = sk.fk(torch.as_tensor(want), torch.tensor([0.5, 0.9, 0.0], dtype=torch.float64)).numpy()
+    np.testing.assert_allclose(joints[0], want_joints, atol=1e-6)
+    assert np.abs(bones(joints[0]) - sk.BONE_LENGTHS[1:]).max() < 1e-6                 # SMPL's bones
+    # (the joints' straight line would have cut the left forearm, turned 150 degrees, by 20 cm)
+    lerp = 0.5 * (a.joints[0, -1] + b.joints[0, 0])
+    forearm = sk.JOINT_NAMES.index("left_wrist") - 1                                 # bone k ends at joint k + 1
+    assert sk.BONE_LENGTHS[forearm + 1] - bones(lerp)[forearm] == pytest.approx(0.196, abs=1e-3)
+    assert np.array_equal(tl.pose_at(7.5), joints)                                   # the window's pose is that one
+    # a dropped chunk is held, rotations too; the windows are frame-aligned
+    tl.add(rig_chunk(3, rest, [2.0, 0.9, 0.0]))
+    assert np.array_equal(tl.rotation_window(16, 24)[0], np.repeat(b.rotations[:, -1], 8, 0))
+    assert np.array_equal(tl.window(16, 24)[0], np.repeat(b.joints[:, -1], 8, 0))
+    with pytest.raises(MidgetError, match="chunk 4 has no rotations, but its timeline is a rigged model's"):
+        tl.add(chunk(4, 0.0))
+    assert Timeline(dancers=1).sample_pose(0.0) == (None, None, 0.0)
+
+
+def test_a_rigged_engine_carries_the_models_rotations_frame_aligned():
+    """The engine's timeline holds the rigged model's rotations beside its joints, both equal to
+    offline generation's frame for frame, and the pose it hands the window and the senders is
+    one pose: the joints are the forward kinematics of the rotations."""
+    from test_rig import rig_bundle
+
+    bundle = rig_bundle()
+    audio, _ = click_track(120, 2.0, 48000)
+    eng = Engine(bundle, ArraySource(audio, 48000, blocksize=777), seed=5)
+    eng.run_virtual()
+    offline = generate(bundle, audio, 48000, seed=5)
+    assert eng.rigged and offline.rotations is not None
+    np.testing.assert_array_equal(eng.timeline.window(0, offline.frames)[0], offline.joints)
+    np.testing.assert_array_equal(eng.timeline.rotation_window(0, offline.frames)[0], offline.rotations)
+    for frame in (10.0, 33.25, 70.5, offline.frames - 1.5):
+        joints, rot, _ = eng.timeline.sample_pose(frame)                                # (1, 24, 3), (1, 24, 3, 3)
+        posed = sk.fk(torch.as_tensor(rot, dtype=torch.float64), torch.as_tensor(joints[:, 0], dtype=torch.float64))
+        assert np.abs(posed.numpy() - joints).max() < 1e-5
+    pose, rot = eng.pose_rotations_now()
+    assert pose.shape == (1, 24, 3) and rot.shape == (1, 24, 3, 3)
+    eng.set_dancers(2)
+    assert eng.timeline.rotations is not None and eng.timeline.dancers == 2
