@@ -12,14 +12,19 @@ at any moment, plus the outputs built from them when the recording stops:
   audio sample at which the recording started in the dance session's clock); written
   once, when the first audio block arrives.
 - ``poses.f32``: one record per pose chunk, little-endian float32 joints (N, 8, 24, 3).
+- ``rotations.f32`` (a rigged model, `vqvae.pose = "rotations"`; `poses.json` says so): one
+  record per pose chunk, little-endian float32 local rotations (N, 8, 24, 3, 3), the model's
+  own, whose forward kinematics the joints are.
 - ``codes.i32``: one record per pose chunk, little-endian int32: chunk number, audio
   heard when it was generated (ms since the recording started), upper codes (N),
   lower codes (N).
 - ``recording.lock``: the recording process's id while it is writing.
 
 Outputs (`build_outputs`, the same code for a clean stop and for `midget recover`):
-``session.npz`` (joints, fps, codes, timestamps), ``dancer_K.bvh`` per dancer (rotations
-from IK) and optionally ``session.mp4`` (rendered headless with the recorded audio).
+``session.npz`` (joints, fps, codes, timestamps; a rigged model's rotations beside the
+joints), ``dancer_K.bvh`` per dancer (a rigged model's own rotations, else IK of the joints,
+as `midget.export.save_motion` writes a Motion) and optionally ``session.mp4`` (rendered
+headless with the recorded audio).
 
 Threads. The engine's worker calls `Recorder.on_chunk` after each audio block; it only
 puts the block and the new chunks (references, no copies of joints) on a queue. The
@@ -58,6 +63,7 @@ from midget.skeleton import NUM_JOINTS
 FORMAT = "midget-session-1"
 MANIFEST, LAYOUT, POSES, CODES, AUDIO, LOCK = (
     "manifest.json", "poses.json", "poses.f32", "codes.i32", "audio.wav", "recording.lock")
+ROTATIONS = "rotations.f32"
 NPZ, VIDEO = "session.npz", "session.mp4"
 SYNC_S = 1.0            # fsync at most this often (and at least this often while recording)
 QUEUE_ITEMS = 8192      # audio blocks queued before a live recording gives up (~40 s at 256)
@@ -115,10 +121,15 @@ class Layout:
     dtype: str = "<f4"
     codes_dtype: str = "<i4"
     codes_fields: tuple = ("chunk", "heard_ms", "up[dancers]", "down[dancers]")
+    rotations: bool = False  # a rotations.f32 stream beside poses.f32 (absent from older layouts: no)
 
     @property
     def pose_values(self) -> int:
         return self.dancers * self.frames_per_record * self.joints * 3
+
+    @property
+    def rotation_values(self) -> int:
+        return self.dancers * self.frames_per_record * self.joints * 9
 
     @property
     def code_values(self) -> int:
@@ -141,7 +152,8 @@ class Layout:
             d = json.loads(path.read_text())
             lay = cls(dancers=int(d["dancers"]), samplerate=int(d["samplerate"]),
                       start_sample=int(d["start_sample"]), fps=float(d["fps"]),
-                      joints=int(d["joints"]), frames_per_record=int(d["frames_per_record"]))
+                      joints=int(d["joints"]), frames_per_record=int(d["frames_per_record"]),
+                      rotations=bool(d.get("rotations", False)))
         except FileNotFoundError:
             raise MidgetError(f"{path}: missing (no audio block was recorded)") from None
         except (OSError, ValueError, KeyError, TypeError) as exc:
@@ -180,11 +192,17 @@ class SessionWriter:
             self.codes = open(directory / CODES, "wb", buffering=0)
         except OSError as exc:
             raise MidgetError(f"{directory}: cannot record here ({exc.strerror or exc})") from None
+        self.rotations = None     # rotations.f32, opened by `begin` for a rigged model
         self.layout: Layout | None = None
         self.samples = 0
 
+    def _streams(self) -> list:
+        return [f for f in (self.audio, self.poses, self.rotations, self.codes) if f is not None]
+
     def begin(self, layout: Layout) -> None:
         self.layout = layout
+        if layout.rotations:      # before the layout that names it: a crash leaves no layout without it
+            self.rotations = open(self.dir / ROTATIONS, "wb", buffering=0)
         _write_json(self.dir / LAYOUT, layout.to_json())
 
     @staticmethod
@@ -200,19 +218,24 @@ class SessionWriter:
         self._append(self.audio, np.ascontiguousarray(samples, "<f4").tobytes())
         self.samples += len(samples)
 
-    def write_chunk(self, index: int, joints: np.ndarray, up: np.ndarray, down: np.ndarray) -> None:
+    def write_chunk(self, index: int, joints: np.ndarray, up: np.ndarray, down: np.ndarray,
+                    rotations: np.ndarray | None = None) -> None:
         lay = self.layout
+        if lay.rotations and rotations is None:
+            raise MidgetError(f"chunk {index} has no rotations, but the recording is of a rigged model")
         heard_ms = int(self.samples * 1000 // lay.samplerate)
         codes = np.concatenate([[index, heard_ms], up, down]).astype("<i4")
         self._append(self.poses, np.ascontiguousarray(joints, "<f4").tobytes())
+        if lay.rotations:
+            self._append(self.rotations, np.ascontiguousarray(rotations, "<f4").tobytes())   # (N, 8, 24, 3, 3)
         self._append(self.codes, codes.tobytes())
 
     def sync(self) -> None:
-        for f in (self.audio, self.poses, self.codes):
+        for f in self._streams():
             os.fsync(f.fileno())
 
     def close(self, sync: bool = True) -> None:
-        for f in (self.audio, self.poses, self.codes):
+        for f in self._streams():
             try:
                 if sync:
                     os.fsync(f.fileno())
@@ -310,9 +333,9 @@ class Recorder:
                 start = sess.frontend.samples_in - len(samples)
                 dancers = chunks[0].joints.shape[0] if chunks else sess.n
                 head = Layout(dancers=dancers, samplerate=int(self.engine.source.samplerate),
-                              start_sample=int(start))
+                              start_sample=int(start), rotations=self.engine.rigged)
             item = (head, np.asarray(samples, np.float32),
-                    [(c.index, c.joints, c.codes_up, c.codes_down) for c in chunks])
+                    [(c.index, c.joints, c.codes_up, c.codes_down, c.rotations) for c in chunks])
             try:
                 self._queue.put(item, block=not self.realtime)
             except queue.Full:
@@ -361,11 +384,11 @@ class Recorder:
         if head is not None:
             files.begin(head)
         files.write_audio(samples)
-        for index, joints, up, down in chunks:
+        for index, joints, up, down, rotations in chunks:
             if joints.shape[0] != files.layout.dancers:  # the dancer count changed under us:
                 self.skipped += 1                         # the outputs hold the pose over it
                 continue
-            files.write_chunk(index, joints, up, down)
+            files.write_chunk(index, joints, up, down, rotations)
 
     def _fail(self, message: str) -> None:
         self.error = message
@@ -385,6 +408,7 @@ class Streams:
     joints: np.ndarray       # (R, N, 8, 24, 3) float32
     codes_up: np.ndarray     # (R, N)
     codes_down: np.ndarray   # (R, N)
+    rotations: np.ndarray | None = None   # (R, N, 8, 24, 3, 3) float32: a rigged model's; None: joints only
 
 
 def _whole_records(path: Path, record_bytes: int) -> int:
@@ -404,21 +428,28 @@ def read_streams(directory) -> Streams:
     samples, sr = finish_wav(d / AUDIO)
     if sr != layout.samplerate:
         raise MidgetError(f"{d / AUDIO}: sample rate {sr} differs from {LAYOUT} ({layout.samplerate})")
-    pose_bytes, code_bytes = layout.pose_values * 4, layout.code_values * 4
-    records = min(_whole_records(d / POSES, pose_bytes), _whole_records(d / CODES, code_bytes))
+    streams = [(POSES, layout.pose_values * 4), (CODES, layout.code_values * 4)]
+    if layout.rotations:
+        streams.append((ROTATIONS, layout.rotation_values * 4))
+    records = min(_whole_records(d / name, rec) for name, rec in streams)
+    rot = None
     try:
-        for name, rec in ((POSES, pose_bytes), (CODES, code_bytes)):
+        for name, rec in streams:
             with open(d / name, "ab") as f:
                 f.truncate(records * rec)
         poses = np.fromfile(d / POSES, dtype="<f4", count=records * layout.pose_values)
         codes = np.fromfile(d / CODES, dtype="<i4", count=records * layout.code_values)
+        if layout.rotations:
+            rot = np.fromfile(d / ROTATIONS, dtype="<f4", count=records * layout.rotation_values)
     except OSError as exc:
         raise MidgetError(f"{d}: cannot read the pose streams ({exc.strerror or exc})") from None
-    n = layout.dancers
-    poses = poses.reshape(records, n, layout.frames_per_record, layout.joints, 3)
+    n, per = layout.dancers, layout.frames_per_record
+    poses = poses.reshape(records, n, per, layout.joints, 3)
     codes = codes.reshape(records, layout.code_values)
+    if rot is not None:
+        rot = rot.reshape(records, n, per, layout.joints, 3, 3)                    # (R, N, 8, 24, 3, 3)
     return Streams(layout, samples, codes[:, 0].copy(), codes[:, 1].copy(), poses,
-                   codes[:, 2:2 + n].astype(np.int64), codes[:, 2 + n:].astype(np.int64))
+                   codes[:, 2:2 + n].astype(np.int64), codes[:, 2 + n:].astype(np.int64), rot)
 
 
 def frames_on_grid(chunk: np.ndarray, joints: np.ndarray, first_frame: int, frames: int) -> np.ndarray:
@@ -447,6 +478,8 @@ def frames_on_grid(chunk: np.ndarray, joints: np.ndarray, first_frame: int, fram
 def build_outputs(directory, video: bool = False, size=(1280, 720), progress: bool = False,
                   note: str = "") -> dict:
     """session.npz, dancer_K.bvh (and session.mp4) from a session's streams: finalise = recover.
+    A rigged model's rotations go into the npz (``rotations``, beside ``joints``) and are the
+    BVH's rotations; without them the BVH is IK of the joints.
 
     The dance covers the recorded audio (the frames a crash cut short are not invented):
     `frames` = the lesser of the audio's length and the last recorded chunk. `note` says
@@ -467,6 +500,8 @@ def build_outputs(directory, video: bool = False, size=(1280, 720), progress: bo
     if frames <= 0:
         raise MidgetError(f"{d}: the recorded poses and audio do not overlap")
     joints = frames_on_grid(s.chunk, s.joints, lay.first_frame, frames)     # (N, T, 24, 3)
+    rotations = (None if s.rotations is None else
+                 frames_on_grid(s.chunk, s.rotations, lay.first_frame, frames))  # (N, T, 24, 3, 3)
     one = lay.dancers == 1
     arrays = {"joints": joints[0] if one else joints, "fps": np.float64(lay.fps),
               "codes_up": s.codes_up[:, 0] if one else s.codes_up.T,
@@ -474,6 +509,8 @@ def build_outputs(directory, video: bool = False, size=(1280, 720), progress: bo
               "chunk_index": s.chunk.astype(np.int64),
               "timestamps": (s.chunk * lay.frames_per_record - lay.first_frame) / lay.fps,
               "generated_at": s.heard_ms / 1000.0}
+    if rotations is not None:
+        arrays["rotations"] = rotations[0] if one else rotations
     try:
         tmp = d / (NPZ + ".tmp")
         with open(tmp, "wb") as f:
@@ -484,7 +521,8 @@ def build_outputs(directory, video: bool = False, size=(1280, 720), progress: bo
         raise MidgetError(f"{d / NPZ}: cannot write ({exc.strerror or exc})") from None
     paths = [str(d / NPZ)]
     for k in range(lay.dancers):
-        paths.append(str(save_motion(d / f"dancer_{k}.bvh", Motion(joints[k], lay.fps))))
+        rot = None if rotations is None else rotations[k]
+        paths.append(str(save_motion(d / f"dancer_{k}.bvh", Motion(joints[k], lay.fps, rotations=rot))))
     if video:
         from app.video import render_video
         paths.append(render_video(joints, d / VIDEO, audio_path=d / AUDIO, size=size,

@@ -22,12 +22,12 @@ import torch
 from app.audio_input import ArraySource
 from app.cli import main
 from app.engine import Engine
-from app.recorder import (AUDIO, CODES, LOCK, NPZ, POSES, Recorder, build_outputs, finish_wav,
+from app.recorder import (AUDIO, CODES, LOCK, NPZ, POSES, ROTATIONS, Recorder, build_outputs, finish_wav,
                           frames_on_grid, wav_header)
 from conftest import ROOT, tiny_bundle
 from midget.audio.signals import click_track
 from midget.bundle import save_bundle
-from midget.data.bvh import joints_to_bvh, read_bvh, smpl_joints
+from midget.data.bvh import from_smpl, joints_to_bvh, read_bvh, smpl_joints
 from midget.errors import MidgetError
 from midget.generate import generate
 
@@ -120,11 +120,65 @@ def test_recorded_session_equals_offline_generation(bundle, tmp_path):
         assert float(z["fps"]) == 60.0
         assert np.array_equal(z["timestamps"], np.arange(offline.codes_up.shape[1]) * 8 / 60)
         assert np.all(np.diff(z["generated_at"]) >= 0) and z["generated_at"][-1] <= 2.5
+        assert "rotations" not in z                                      # a "joints" model: none
     y, sr = sf.read(tmp_path / "s" / AUDIO, dtype="float32")
     assert sr == SR and np.array_equal(y, audio)
+    assert not (tmp_path / "s" / ROTATIONS).exists()
     for k in range(2):
         assert_bvh_holds(tmp_path / "s" / f"dancer_{k}.bvh", offline.joints[k])
     assert rec.outputs["frames"] == offline.frames and not (tmp_path / "s" / LOCK).exists()
+
+
+@pytest.fixture(scope="module")
+def rig():
+    from test_rig import rig_bundle
+    return rig_bundle()
+
+
+def test_a_rigged_session_records_the_models_rotations(rig, tmp_path):
+    """A rigged model's rotations are recorded beside its joints, equal to offline generation's,
+    and each dancer's BVH is written from them (not IK): read back, it is the recorded pose."""
+    audio = song(2.0)
+    record_virtual(rig, audio, tmp_path / "s", dancers=2, seed=3)
+    offline = generate(rig, audio, SR, seed=3, dancers=2)
+    with np.load(tmp_path / "s" / NPZ) as z:
+        joints, rot = z["joints"], z["rotations"]                         # (2, T, 24, 3), (2, T, 24, 3, 3)
+    assert np.array_equal(joints, offline.joints) and np.array_equal(rot, offline.rotations)
+    for k in range(2):
+        got = smpl_joints(read_bvh(tmp_path / "s" / f"dancer_{k}.bvh"))
+        np.testing.assert_allclose(got, smpl_joints(from_smpl(rot[k], joints[k][:, 0])), atol=1e-6)
+        assert np.abs(got - joints[k]).max() < 1e-5                       # the shown pose, 0.01 mm
+        assert np.abs(got - smpl_joints(joints_to_bvh(joints[k]))).max() < 1e-4   # ... as IK's would be,
+    head = lambda b: b.motion[:, 3:].reshape(b.frames, 24, 3)[:, b.index("head")]   # but its head is the model's
+    ik = joints_to_bvh(joints[0])
+    assert np.abs(head(read_bvh(tmp_path / "s" / "dancer_0.bvh")) - head(ik)).max() > 1.0    # degrees
+
+
+def test_recovery_of_a_rigged_session_keeps_its_rotations(rig, tmp_path):
+    """Torn writes on every stream, rotations included, rebuild the same outputs; a rotation
+    record that never reached the disk drops its chunk from every output (nothing half-posed)."""
+    d = tmp_path / "s"
+    record_virtual(rig, song(2.0), d)
+    before = dict(np.load(d / NPZ))
+    assert before["rotations"].shape == before["joints"].shape[:-1] + (3, 3)
+    for name, junk in ((POSES, 1000), (ROTATIONS, 3000), (CODES, 5), (AUDIO, 3)):  # torn writes of a crash
+        with open(d / name, "ab") as f:
+            f.write(b"\x7f" * junk)
+    (d / NPZ).unlink()
+    assert main(["recover", str(d)]) == 0
+    after = np.load(d / NPZ)
+    for k, v in before.items():
+        assert np.array_equal(after[k], v), k
+    record = 8 * 24 * 9 * 4                                              # one chunk of one dancer's rotations
+    size = (d / ROTATIONS).stat().st_size
+    with open(d / ROTATIONS, "r+b") as f:      # the last chunk's rotations and part of the one before: lost
+        f.truncate(size - record - 100)
+    res = build_outputs(d)
+    last = np.load(d / NPZ)
+    chunks = len(before["chunk_index"])
+    assert res["chunks"] == chunks - 2 and res["frames"] == (chunks - 2) * 8
+    for k in ("joints", "rotations"):
+        assert np.array_equal(last[k], before[k][:res["frames"]]), k
 
 
 def test_recording_started_mid_stream_is_aligned_to_its_audio(bundle, tmp_path):
