@@ -254,12 +254,14 @@ class LiveApp:
             self._fps, self._fps_at = (n - 1) / span if span > 0 else None, now
         return self._fps
 
-    def send(self, poses) -> None:
+    def send(self, poses, rotations=None) -> None:
+        """One frame to every avatar sender; `rotations` (N, 24, 3, 3), a rigged model's own,
+        go to VMC as they are (None: VMC solves IK of the joints)."""
         s = self.engine.stats
         t = self.engine.display_time()
         for kind, sender in self.senders:
             if kind == "vmc":
-                sender.send_pose(poses[0], t)
+                sender.send_pose(poses[0], t, None if rotations is None else rotations[0])
             else:
                 sender.send_frame(list(poses), s.bpm, s.beat, s.beat_phase)
 
@@ -309,10 +311,10 @@ class LiveApp:
             self.poll()
             if self.opts.yield_to_steps:
                 self._yield_to_generation()
-            poses = self.engine.pose_now()
+            poses, rotations = self.engine.pose_rotations_now()
             shown = [] if poses is None else list(poses)
             if shown:
-                self.send(shown)
+                self.send(shown, rotations)
             if not win.frame(shown, hud=self.hud(self.recording)):
                 return
             self.frame_times.append(time.perf_counter())

@@ -15,7 +15,14 @@ bone's pose as that bone's local position and rotation):
 - Hips: local position = the pelvis above that origin (0, pelvis height - floor, 0);
   local rotation = the pelvis's world rotation.
 - Every other bone: local position = its SMPL rest offset from its parent, local rotation
-  = its rotation relative to its parent, from the project's IK.
+  = its rotation relative to its parent.
+
+Rotations: a rigged model (`vqvae.pose = "rotations"`) gives its own local rotations with
+its joints (the joints are their forward kinematics): those are sent as they are, twist and
+leaf rotations (head, wrists, feet) included, with no IK. A "joints" model's joints go
+through the project's IK (no twist; a leaf gets its parent's orientation). Both are local
+rotations relative to SMPL's rest pose, the pelvis's being its world rotation, so both take
+the conversions below.
 
 Rest pose: a bone's rotation is relative to SMPL's rest pose (every local rotation the
 identity), which is what a humanoid's normalised rig has at its T-pose (arms straight out
@@ -107,19 +114,28 @@ def to_unity_quat(q_wxyz: np.ndarray) -> np.ndarray:
     return np.stack([-x, -y, z, w], -1)
 
 
-def pose_quaternions(joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Joints (24, 3) -> (local quaternions (24, 4) wxyz, root position (3,)) via IK."""
-    rot, root = sk.ik(torch.as_tensor(np.asarray(joints, dtype=np.float64)))
-    return sk.matrix_to_quat(rot).numpy(), root.numpy()
+def pose_quaternions(joints: np.ndarray, rotations: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Joints (24, 3) -> (local quaternions (24, 4) wxyz, root position (3,)): of `rotations`
+    (24, 3, 3), a rigged model's own local rotations of this pose, when given; else via IK."""
+    joints = np.asarray(joints, dtype=np.float64)
+    if rotations is None:
+        rot, root = sk.ik(torch.as_tensor(joints))                          # (24, 3, 3), (3,)
+        return sk.matrix_to_quat(rot).numpy(), root.numpy()
+    rotations = np.asarray(rotations)
+    if rotations.shape != (sk.NUM_JOINTS, 3, 3):
+        raise MidgetError(f"VMC pose: rotations have shape {rotations.shape}, expected (24, 3, 3)")
+    quats = sk.matrix_to_quat(torch.as_tensor(rotations, dtype=torch.float64))   # (24, 4)
+    return quats.numpy(), joints[0] - sk.OFFSETS[0]
 
 
-def vmc_pose(joints: np.ndarray, floor: float = FLOOR_Y) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Joints (24, 3), right-handed y-up, standing on y = `floor` -> (root position (3,),
-    Hips local position (3,), local quaternions (24, 4) wxyz with the pelvis's world
-    rotation first), all right-handed. The floor becomes the receiver's y = 0: the root is
-    the pelvis's (x, 0, z), the hips are (0, pelvis height - floor, 0) above it; the root's
-    rotation is the identity."""
-    quats, _ = pose_quaternions(joints)
+def vmc_pose(joints: np.ndarray, floor: float = FLOOR_Y,
+             rotations: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Joints (24, 3), right-handed y-up, standing on y = `floor` (and, from a rigged model,
+    their local rotations (24, 3, 3)) -> (root position (3,), Hips local position (3,), local
+    quaternions (24, 4) wxyz with the pelvis's world rotation first), all right-handed. The
+    floor becomes the receiver's y = 0: the root is the pelvis's (x, 0, z), the hips are
+    (0, pelvis height - floor, 0) above it; the root's rotation is the identity."""
+    quats, _ = pose_quaternions(joints, rotations)
     pelvis = np.asarray(joints, dtype=np.float64)[0]
     return np.array([pelvis[0], 0.0, pelvis[2]]), np.array([0.0, pelvis[1] - floor, 0.0]), quats
 
@@ -153,14 +169,15 @@ class _UdpSender:
 
 class VMCSender(_UdpSender):
     """Sends one VMC bundle per frame for one dancer (layout in the module doc); `floor` is
-    the height (y, metres) the poses stand on."""
+    the height (y, metres) the poses stand on. A frame's `rotations` (24, 3, 3), a rigged
+    model's, are sent as they are; without them the rotations come from IK of the joints."""
 
     def __init__(self, spec: str = DEFAULT_VMC, floor: float = FLOOR_Y):
         super().__init__(spec, 39539)
         self.floor = float(floor)
 
-    def bundle(self, joints: np.ndarray, t: float):
-        root, hips, quats = vmc_pose(joints, self.floor)
+    def bundle(self, joints: np.ndarray, t: float, rotations: np.ndarray | None = None):
+        root, hips, quats = vmc_pose(joints, self.floor, rotations)
         qu = to_unity_quat(quats)
         b = OscBundleBuilder(IMMEDIATELY)
         b.add_content(_msg("/VMC/Ext/T", float(t)))
@@ -172,8 +189,8 @@ class VMCSender(_UdpSender):
             b.add_content(_msg("/VMC/Ext/Bone/Pos", bone, *map(float, p), *map(float, qu[j])))
         return b.build()
 
-    def send_pose(self, joints: np.ndarray, t: float) -> None:
-        self.send(self.bundle(joints, t))
+    def send_pose(self, joints: np.ndarray, t: float, rotations: np.ndarray | None = None) -> None:
+        self.send(self.bundle(joints, t, rotations))
 
 
 class OSCSender(_UdpSender):

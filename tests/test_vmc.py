@@ -55,10 +55,10 @@ def back(q_unity) -> np.ndarray:
     return sk.quat_to_matrix(torch.tensor([w, -x, -y, z], dtype=torch.float64)).numpy()
 
 
-def send_and_receive(srv, joints, t=1.25, **kwargs):
+def send_and_receive(srv, joints, t=1.25, rotations=None, **kwargs):
     sender = vmc.VMCSender(f"127.0.0.1:{srv.server_address[1]}", **kwargs)
     th = receive_one(srv)
-    sender.send_pose(joints, t=t)
+    sender.send_pose(joints, t=t, rotations=rotations)
     th.join()
     return sender
 
@@ -154,6 +154,128 @@ def test_a_floor_elsewhere_is_subtracted(server):
     send_and_receive(srv, joints, floor=0.9)
     posed = humanoid(got)
     np.testing.assert_allclose(posed, joints[list(UNITY_NAME)] - [0.0, 0.9, 0.0], atol=POSE_TOL_M)
+
+
+# ----------------------------------------------------------------------------- a rigged model's rotations
+
+def twisted_pose():
+    """A pose IK cannot give back: the left upper arm twisted about its own bone, the head
+    nodding (a leaf: IK gives it none), the left wrist bent, a knee bent, the body turned."""
+    rot = torch.eye(3, dtype=torch.float64).repeat(24, 1, 1)
+    arm = sk.OFFSETS[18] / np.linalg.norm(sk.OFFSETS[18])
+    for j, aa in ((0, [0.0, np.radians(30), 0.0]), (16, 0.9 * arm), (15, [0.5, 0.0, 0.0]),
+                  (20, [0.0, 0.0, 0.7]), (4, [0.8, 0.0, 0.0])):
+        rot[j] = sk.axis_angle_to_matrix(torch.as_tensor(aa, dtype=torch.float64))
+    root = torch.tensor([0.5, 0.9, -0.2], dtype=torch.float64)
+    return sk.fk(rot[None], root[None])[0].numpy(), rot.numpy()
+
+
+def received_rotations(got) -> dict:
+    """Bone name -> the right-handed local rotation matrix it was sent from."""
+    return {args[0]: back(args[4:8]) for a, args in got if a == "/VMC/Ext/Bone/Pos"}
+
+
+def test_a_rigged_models_rotations_are_sent_as_they_are(server):
+    """With the model's rotations every bone carries exactly its local rotation (twist and the
+    head's nod included); without them IK gives the same joints but other rotations."""
+    srv, got = server
+    joints, rot = twisted_pose()
+    send_and_receive(srv, joints, rotations=rot)
+    sent = received_rotations(got)
+    for j, name in UNITY_NAME.items():
+        np.testing.assert_allclose(sent[name], rot[j], atol=1e-6)
+    np.testing.assert_allclose(humanoid(got), joints[list(UNITY_NAME)], atol=POSE_TOL_M)
+    got.clear()
+    send_and_receive(srv, joints)                                         # a "joints" model: IK
+    ik = received_rotations(got)
+    np.testing.assert_allclose(ik["Head"], np.eye(3), atol=1e-6)          # IK leaves a leaf alone
+    assert np.abs(ik["Head"] - rot[15]).max() > 0.4 and np.abs(ik["LeftUpperArm"] - rot[16]).max() > 0.4
+    np.testing.assert_allclose(humanoid(got), joints[list(UNITY_NAME)], atol=POSE_TOL_M)
+    with pytest.raises(MidgetError, match=r"VMC pose: rotations have shape \(23, 3, 3\), expected \(24, 3, 3\)"):
+        vmc.vmc_pose(joints, rotations=rot[:23])
+
+
+def bone_cv(joints: np.ndarray, bones) -> float:
+    """The largest coefficient of variation over frames of the bones (child, parent) of (T, J, 3)."""
+    lengths = np.stack([np.linalg.norm(joints[:, c] - joints[:, p], axis=-1) for c, p in bones], -1)  # (T, B)
+    return float((lengths.std(0) / lengths.mean(0)).max())
+
+
+def test_a_rigged_session_is_one_pose_on_every_live_path(server, tmp_path):
+    """One live session of a rigged model: the window's poses (at whole frames and between
+    them, where the renderer samples), the VMC bundles as a receiver poses its avatar with
+    them, the recorded session.npz (what session.mp4 is rendered from) and the recorded BVH
+    read back through its forward kinematics are the same pose, and every path keeps SMPL's
+    bone lengths. The VMC rotations are the model's (its head's nod), not IK's."""
+    from app.audio_input import ArraySource
+    from app.engine import Engine
+    from app.recorder import NPZ, ROTATIONS, Recorder
+    from midget.audio.signals import click_track
+    from midget.data.bvh import read_bvh, smpl_joints
+    from test_rig import rig_bundle
+
+    srv, got = server
+    sr = 48000
+    eng = Engine(rig_bundle(), ArraySource(click_track(120, 2.0, sr)[0], sr, blocksize=512), seed=0)
+    rec = Recorder(tmp_path / "s", eng, realtime=False, say=lambda _: None).start()
+    eng.run_virtual()
+    rec.stop()
+    assert rec.wait(30) and not rec.error and (tmp_path / "s" / ROTATIONS).is_file()
+    with np.load(tmp_path / "s" / NPZ) as z:
+        npz, npz_rot = z["joints"], z["rotations"]                         # (T, 24, 3), (T, 24, 3, 3)
+    bvh = smpl_joints(read_bvh(tmp_path / "s" / "dancer_0.bvh"))           # (T, 24, 3)
+    frames = len(npz)
+    assert frames == 120 and bvh.shape == npz.shape and npz_rot.shape == (frames, 24, 3, 3)
+
+    whole = np.array([eng.timeline.sample_pose(f)[0][0] for f in range(frames)])   # (T, 24, 3)
+    assert np.array_equal(whole, npz)                                      # the window = the recording
+    fk = sk.fk(torch.as_tensor(npz_rot, dtype=torch.float64), torch.as_tensor(npz[:, 0], dtype=torch.float64))
+    d_fk = np.abs(fk.numpy() - npz).max()
+    d_bvh = np.abs(bvh - npz).max()
+
+    shown, posed, d_vmc, d_rot, heads = [], [], 0.0, 0.0, []
+    for f in np.arange(0.0, frames - 1, 2.9):                              # whole and fractional frames
+        joints, rot, _ = eng.timeline.sample_pose(f)                        # (1, 24, 3), (1, 24, 3, 3)
+        got.clear()
+        send_and_receive(srv, joints[0], t=f / 60, rotations=rot[0])
+        shown.append(joints[0])
+        posed.append(humanoid(got))
+        d_vmc = max(d_vmc, np.abs(posed[-1] - joints[0, list(UNITY_NAME)]).max())
+        sent = received_rotations(got)
+        d_rot = max(d_rot, max(np.abs(sent[n] - rot[0, j]).max() for j, n in UNITY_NAME.items()))
+        heads.append(np.abs(sent["Head"] - np.eye(3)).max())
+    print(f"max differences: window-VMC {d_vmc * 1000:.4f} mm, npz-FK(npz rotations) {d_fk * 1000:.4f} mm, "
+          f"npz-BVH {d_bvh * 1000:.4f} mm; VMC rotations {d_rot:.1e}")
+    assert len(posed) == 42 and d_vmc < 1e-3 and d_fk < 1e-3 and d_bvh < 1e-3
+    assert d_rot < 1e-5 and max(heads) > 1e-3                              # the model's head, not IK's identity
+
+    smpl_bones = [(j, p) for j, p in enumerate(sk.PARENTS) if p >= 0]
+    unity = list(UNITY_NAME)
+    vmc_bones = [(unity.index(j), unity.index(sk.PARENTS[j])) for j in unity if j]
+    cvs = {"window": bone_cv(np.array(shown), smpl_bones), "vmc": bone_cv(np.array(posed), vmc_bones),
+           "npz": bone_cv(npz, smpl_bones), "bvh": bone_cv(bvh, smpl_bones)}
+    print("bone CV, worst bone:", ", ".join(f"{k} {v:.1e}" for k, v in cvs.items()))
+    assert max(cvs.values()) < 1e-5                                        # float32 rounding
+
+
+def test_a_joints_model_still_goes_through_ik(server):
+    """The live path of a "joints" model: no rotations leave the engine, VMC sends IK's."""
+    from app.audio_input import ArraySource
+    from app.engine import Engine
+    from conftest import tiny_bundle
+    from midget.audio.signals import click_track
+
+    srv, got = server
+    eng = Engine(tiny_bundle(), ArraySource(click_track(120, 1.0, 48000)[0], 48000), seed=0)
+    eng.run_virtual()
+    joints, rot = eng.pose_rotations_now()
+    assert joints.shape == (1, 24, 3) and rot is None
+    send_and_receive(srv, joints[0], rotations=rot)
+    ik, _ = sk.ik(torch.as_tensor(joints[0], dtype=torch.float64))
+    sent = received_rotations(got)
+    for j, name in UNITY_NAME.items():
+        np.testing.assert_allclose(sent[name], ik[j].numpy(), atol=1e-6)
+    np.testing.assert_allclose(sent["Head"], np.eye(3), atol=1e-6)
 
 
 def test_plain_osc_frame(server):
