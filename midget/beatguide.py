@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from midget.audio.features import BEAT_FLAG, FeatureConfig, bpm_of, column
-from midget.config import BEAT_GUIDE  # noqa: F401  (the default K, re-exported)
+from midget.config import BEAT_GUIDE, CODE_FRAMES  # noqa: F401  (BEAT_GUIDE: the default K, re-exported)
 
 SIGMA = 4.0            # frames: how far from a beat a frame counts as on it
 NEAR_PENALTY = 3.0     # a frame on a beat costs this many times its speed
@@ -97,6 +97,42 @@ def near_beats(frames: np.ndarray, beats: np.ndarray, sigma: float = SIGMA) -> n
         return np.zeros(len(frames))
     d = np.asarray(frames, np.float64)[:, None] - np.asarray(beats, np.float64)[None]
     return np.exp(-d ** 2 / (2 * sigma ** 2)).max(1)
+
+
+BEAT_INPUTS = CODE_FRAMES + 2   # a chunk's beat input: near (its 8 frames), then sin, cos of the beat phase
+
+
+def chunk_beat_input(clock: BeatClock, index: int, lookahead: int) -> np.ndarray:
+    """What the beat clock knows of chunk `index` when its code is chosen: (BEAT_INPUTS,) float32.
+
+    Heard: the frames before chunk index + lookahead (what its music token covers). The
+    first 8 values are `near_beats` of the chunk's frames; the last two the sine and cosine
+    of the beat phase at its first frame, (f0 - previous beat) / (next beat - previous beat),
+    both 0 while no beat is known on each side (silence, the first beats of a song). Chunk 0
+    (the seed) gets zeros. `beat_inputs` (training) and `DanceSession` (generation) both call
+    this, so training sees exactly what live sees."""
+    out = np.zeros(BEAT_INPUTS, np.float32)
+    if index < 1:
+        return out
+    f0, heard = index * CODE_FRAMES, (index + lookahead) * CODE_FRAMES
+    beats = clock.around(f0 - LONGEST_PERIOD, f0 + CODE_FRAMES + LONGEST_PERIOD, heard)
+    out[:CODE_FRAMES] = near_beats(f0 + np.arange(CODE_FRAMES), beats)
+    before, after = beats[beats <= f0], beats[beats > f0]
+    if len(before) and len(after):
+        phase = 2 * np.pi * (f0 - before.max()) / (after.min() - before.max())
+        out[CODE_FRAMES:] = np.sin(phase), np.cos(phase)
+    return out
+
+
+def beat_inputs(feats: np.ndarray, cfg: FeatureConfig, lookahead: int) -> np.ndarray:
+    """The beat inputs of every whole chunk of a stream's features (F, D): (F // 8, BEAT_INPUTS),
+    as `DanceSession` computes them step by step (one clock over the whole stream)."""
+    clock = BeatClock(cfg)
+    clock.note(feats)
+    chunks = len(feats) // CODE_FRAMES
+    rows = [chunk_beat_input(clock, i, lookahead) if (i + lookahead) * CODE_FRAMES <= len(feats)
+            else np.zeros(BEAT_INPUTS, np.float32) for i in range(chunks)]
+    return np.stack(rows) if rows else np.zeros((0, BEAT_INPUTS), np.float32)
 
 
 def chunk_scores(last: np.ndarray, chunks: np.ndarray, near: np.ndarray,

@@ -104,6 +104,7 @@ class GPTConfig:
     music_dim: int = 512       # width of the extractor's output (MusicConfig.width)
     lookahead_codes: int = 0   # music token of step t is chunk t-1+lookahead (see gpt.py)
     rope_base: float = 10000.0  # rotary position frequencies over the code-step index
+    beat_dim: int = 0          # beat-clock values appended to each music token (0: none; see beatguide.beat_inputs)
 
 
 @dataclass(frozen=True)

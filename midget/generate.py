@@ -23,6 +23,11 @@ code pairs per dancer from the GPT's distribution, decodes all of them in one ba
 and keeps, per dancer, the pair whose 8 frames pause nearest the beats of the causal beat
 clock. K 0 or 1 is plain sampling; greedy decoding (temperature 0) is never guided.
 
+Beat inputs (`GPTConfig.beat_dim` > 0, `midget train gpt --beat-input`): the music token of
+each step is followed by what the beat clock knows of the chunk it conditions
+(`beatguide.chunk_beat_input`: where the beats fall in its 8 frames, and the beat phase),
+computed by the same function that made the training inputs, from the same past audio.
+
 Dancers share one batched GPT and decoder call; each has its own sampling generator
 (seed + k), so dancer k's dance does not depend on how many dancers run beside it only
 through sampling (they all hear the same music).
@@ -43,7 +48,7 @@ import torch
 
 from midget import skeleton as sk
 from midget.audio.features import MusicFrontend
-from midget.beatguide import BEAT_GUIDE, REACH, BeatClock, guided_decode, near_beats
+from midget.beatguide import BEAT_GUIDE, REACH, BeatClock, chunk_beat_input, guided_decode, near_beats
 from midget.bundle import Bundle
 from midget.config import CODE_FRAMES
 from midget.errors import MidgetError
@@ -208,6 +213,14 @@ class DanceSession:
             return self._guided(self._float(logits_up), self._float(logits_down))
         return self._emit(self._sample(self._float(logits_up)), self._sample(self._float(logits_down)))
 
+    def _with_beats(self, index: int, token: torch.Tensor) -> torch.Tensor:
+        """The music token (1, M) of chunk `index`, followed by what the beat clock knows of
+        that chunk when the GPT takes beat inputs (`GPTConfig.beat_dim`): (1, M + beat_dim)."""
+        if not self.bundle.cfg.gpt.beat_dim:
+            return token
+        beat = torch.as_tensor(chunk_beat_input(self.clock, index, self.lookahead), device=token.device)
+        return torch.cat([token, beat[None].to(token.dtype)], 1)                    # (1, M + beat_dim)
+
     def _cast(self, x: torch.Tensor | None) -> torch.Tensor | None:
         """Float inputs (music tokens, regressed pose chunks) in the GPT's precision; codes as they are."""
         return x.to(self.dtype) if x is not None and x.is_floating_point() else x
@@ -241,7 +254,7 @@ class DanceSession:
             steps = steps[-1:]
         for index, tok in steps:
             self.next_chunk = index      # the chunk clock follows the music, even after a failed step
-            out.append(self._gpt_step(tok))
+            out.append(self._gpt_step(self._with_beats(index, tok)))
         self.clock.forget(self.next_chunk * CODE_FRAMES - REACH)
         return out
 

@@ -321,5 +321,6 @@ def test_paired_windows_of_a_mix_sample_by_weight(synthetic_small, mini_corpus, 
     paired = load_paired(root, "train", 64, 16, preset("tiny").features)
     tagged_real = {M.tagged_name(n, "M1") for n in AISTDataset(real).names("train")}
     assert _source_share(paired.motion, tagged_real, 20000, seed=4) == pytest.approx(0.75, abs=0.015)
-    raw, feats, beats = paired.sample(8, torch.Generator().manual_seed(0))
+    raw, feats, beats, beat_in = paired.sample(8, torch.Generator().manual_seed(0))
     assert raw.shape == (8, 64, 24, 3) and feats.shape[:2] == (8, 64) and beats.shape == (8, 64)
+    assert beat_in.shape == (8, 64, 0)                        # loaded without beat inputs

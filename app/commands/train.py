@@ -82,6 +82,11 @@ def _stage2(p: argparse.ArgumentParser) -> None:
     p.add_argument("--code-noise", type=float, default=None, metavar="P",
                    help="chance that a history code is replaced by a random one in training, so the "
                         "model has to take the beat from the music (default: the preset's)")
+    p.add_argument("--beat-input", action="store_true",
+                   help="the GPT also reads the causal beat clock's prediction for each chunk (where "
+                        "the beats fall in its 8 frames, and the beat phase): docs/beat-clock.md")
+    p.add_argument("--beat-tracker", choices=("grid", "pll"), default=None,
+                   help="the frontend's beat tracker for this model (default: the VQ-VAE run's, grid)")
 
 
 def _check(args) -> None:
@@ -121,7 +126,8 @@ def run_gpt(args) -> int:
     r = train_gpt(args.vqvae, args.data, args.out, lookahead=args.lookahead, steps=args.steps,
                   batch=args.batch, device=args.device, resume=args.resume, cache_dir=args.cache,
                   seed=args.seed, beat_weight=args.beat_weight, code_noise=args.code_noise,
-                  progress=not args.no_progress, compile_model=args.compile)
+                  progress=not args.no_progress, compile_model=args.compile,
+                  beat_input=args.beat_input, beat_tracker=args.beat_tracker)
     ba = f", BA {r['ba']:.3f}" if "ba" in r else ""
     print(f"step {r['step']}: val CE {r.get('ce_up', float('nan')):.3f}/{r.get('ce_down', float('nan')):.3f}{ba}; "
           f"bundle {r['bundle']}")
@@ -148,7 +154,8 @@ def run_all(args) -> int:
     r = train_gpt(vq_dir, args.data, gpt_dir, lookahead=args.lookahead, steps=args.steps, batch=args.batch,
                   device=args.device, resume=args.resume and (gpt_dir / "checkpoints").is_dir(),
                   cache_dir=args.cache, seed=args.seed, beat_weight=args.beat_weight,
-                  code_noise=args.code_noise, progress=not args.no_progress, compile_model=args.compile)
+                  code_noise=args.code_noise, progress=not args.no_progress, compile_model=args.compile,
+                  beat_input=args.beat_input, beat_tracker=args.beat_tracker)
     ba = f", BA {r['ba']:.3f}" if "ba" in r else ""
     print(f"stage 2: val CE {r.get('ce_up', float('nan')):.3f}/{r.get('ce_down', float('nan')):.3f}{ba}; "
           f"bundle {r['bundle']}")

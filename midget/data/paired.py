@@ -22,7 +22,8 @@ import numpy as np
 import torch
 
 from midget.audio.features import BEAT_FLAG, MusicFrontend, column
-from midget.config import FeatureConfig
+from midget.beatguide import BEAT_INPUTS, beat_inputs
+from midget.config import CODE_FRAMES, FeatureConfig
 from midget.data import windows as W
 from midget.data.aistpp import AISTDataset
 from midget.data.mix import window_probabilities
@@ -65,13 +66,26 @@ def beat_target(beat_frames: np.ndarray, n: int, sigma: float = BEAT_TARGET_SIGM
     return np.exp(-d ** 2 / (2 * sigma ** 2)).astype(np.float32)
 
 
-class PairedWindows:
-    """Windows of (motion raw features, music features, beat target) over one split."""
+def frame_beat_inputs(feats: np.ndarray, cfg: FeatureConfig, lookahead: int) -> np.ndarray:
+    """(F, BEAT_INPUTS): every frame of a song carries its chunk's beat inputs (zeros past
+    the last whole chunk)."""
+    rows = np.repeat(beat_inputs(feats, cfg, lookahead), CODE_FRAMES, axis=0)    # (8 (F // 8), E)
+    return np.concatenate([rows, np.zeros((len(feats) - len(rows), BEAT_INPUTS), np.float32)])
 
-    def __init__(self, raws, feats, beats, names, window: int, stride: int, where: str):
+
+class PairedWindows:
+    """Windows of (motion raw features, music features, beat target, beat inputs) over one split.
+
+    The beat inputs are the GPT's beat-clock values (`beatguide.beat_inputs`) per frame: each
+    frame carries its chunk's row, so a window starting on a chunk boundary reads chunk k's
+    at frame 8k. Sequences loaded without them have (n, 0)."""
+
+    def __init__(self, raws, feats, beats, names, window: int, stride: int, where: str, beat_in=None):
         self.motion = W.MotionWindows(raws, names, window, stride, where)
         self.feats = [torch.as_tensor(f, dtype=torch.float32) for f in feats]
         self.beats = [torch.as_tensor(b, dtype=torch.float32) for b in beats]
+        self.beat_in = ([torch.zeros(len(f), 0) for f in self.feats] if beat_in is None
+                        else [torch.as_tensor(b, dtype=torch.float32) for b in beat_in])
         self.window = window
 
     def __len__(self) -> int:
@@ -87,25 +101,28 @@ class PairedWindows:
         self.motion.to(device)
         self.feats = [f.to(device) for f in self.feats]
         self.beats = [b.to(device) for b in self.beats]
+        self.beat_in = [b.to(device) for b in self.beat_in]
         return self
 
-    def _get(self, ks) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        raws, feats, beats = [], [], []
+    def _get(self, ks) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        raws, feats, beats, beat_in = [], [], [], []
         for k in ks:
             i, s = self.motion.index[int(k)]
             raws.append(self.motion.raws[i][s:s + self.window])
             feats.append(self.feats[i][s:s + self.window])
             beats.append(self.beats[i][s:s + self.window])
-        return torch.stack(raws), torch.stack(feats), torch.stack(beats)
+            beat_in.append(self.beat_in[i][s:s + self.window])
+        return torch.stack(raws), torch.stack(feats), torch.stack(beats), torch.stack(beat_in)
 
     def sample(self, batch: int, generator: torch.Generator, augmentation: bool = True):
-        """Random (raw (B, W, 24, 3), feats (B, W, D), beats (B, W)); the motion augmented
-        by mirror/rotation (the music stays: a mirrored dance fits the same song)."""
+        """Random (raw (B, W, 24, 3), feats (B, W, D), beats (B, W), beat inputs (B, W, E));
+        the motion augmented by mirror/rotation (the music stays: a mirrored dance fits the
+        same song)."""
         ks = self.motion.draw(batch, generator)
-        raw, feats, beats = self._get(ks)
+        raw, feats, beats, beat_in = self._get(ks)
         if augmentation:
             raw = W.augment(raw, generator)
-        return raw, feats, beats
+        return raw, feats, beats, beat_in
 
     def batches(self, batch: int):
         for i in range(0, len(self), batch):
@@ -113,15 +130,16 @@ class PairedWindows:
 
 
 def load_paired(root, split: str, window: int, stride: int, cfg: FeatureConfig,
-                cache_dir: Path | None = None) -> PairedWindows:
-    """Paired windows of a split; music features cached in cache_dir (default root/features)."""
+                cache_dir: Path | None = None, beat_lookahead: int | None = None) -> PairedWindows:
+    """Paired windows of a split; music features cached in cache_dir (default root/features).
+    With `beat_lookahead` (the GPT's lookahead) each frame also gets its chunk's beat inputs."""
     ds = AISTDataset(root)
     names = ds.names(split)
     if not names:
         raise MidgetError(f"{Path(root) / 'splits' / f'crossmodal_{split}.txt'}: the {split} split is empty")
     cache = Path(cache_dir) if cache_dir else Path(root) / "features"
     beat_col = column(cfg, BEAT_FLAG)
-    raws, feats, beats = [], [], []
+    raws, feats, beats, beat_in = [], [], [], []
     for name in names:
         seq = ds.load(name, require_music=True)
         f = music_features(seq.music_path, cfg, cache)
@@ -133,6 +151,9 @@ def load_paired(root, split: str, window: int, stride: int, cfg: FeatureConfig,
         raws.append(W.joints_to_raw(torch.as_tensor(seq.joints[:n], dtype=torch.float64)).float())
         feats.append(f[:n])
         beats.append(beat_target(frames, n))
-    paired = PairedWindows(raws, feats, beats, names, window, stride, f"{root} ({split} split)")
+        if beat_lookahead is not None:
+            beat_in.append(frame_beat_inputs(f, cfg, beat_lookahead)[:n])
+    paired = PairedWindows(raws, feats, beats, names, window, stride, f"{root} ({split} split)",
+                           beat_in if beat_lookahead is not None else None)
     paired.motion.weights = window_probabilities(root, names, [i for i, _ in paired.motion.index])
     return paired

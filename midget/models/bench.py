@@ -39,7 +39,7 @@ import numpy as np
 import torch
 
 from midget.audio.features import MusicFrontend
-from midget.beatguide import BEAT_GUIDE, guided_decode, near_beats
+from midget.beatguide import BEAT_GUIDE, REACH, BeatClock, chunk_beat_input, guided_decode, near_beats
 from midget.bundle import Bundle
 from midget.models.int8 import Int8Linear
 from midget.config import CODE_FRAMES, ModelConfig, preset
@@ -61,6 +61,8 @@ class _Pipeline:
     up: torch.Tensor
     down: torch.Tensor
     last: np.ndarray        # (B, 24, 3) the newest decoded frame (beat guidance scores from it)
+    clock: BeatClock        # the beat clock (a GPT with beat inputs reads it every step)
+    chunks: int = 0         # steps taken
 
 
 class StepBench:
@@ -92,7 +94,7 @@ class StepBench:
             vq_state=self.vq.decoder_state(dancers),
             up=torch.full((dancers,), g.start_up, device=dev),
             down=torch.full((dancers,), g.start_down, device=dev),
-            last=np.zeros((dancers, 24, 3), np.float32))
+            last=np.zeros((dancers, 24, 3), np.float32), clock=BeatClock(self.cfg.features))
 
     def audio_block(self) -> np.ndarray:
         """8 hops of noisy audio at the internal rate (content does not change the cost)."""
@@ -110,6 +112,13 @@ class StepBench:
         synchronize(dev)
         t1 = time.perf_counter()
         m = self.music.step(p.music_state, feats)                        # (1, music_dim)
+        p.chunks += 1            # music token p.chunks - 1 conditions chunk p.chunks - lookahead
+        if self.gpt.cfg.beat_dim:  # the session's beat inputs for that chunk
+            index = p.chunks - self.gpt.lookahead
+            p.clock.note(feats[0].cpu().numpy())
+            beat = chunk_beat_input(p.clock, index, self.gpt.lookahead)
+            m = torch.cat([m, torch.as_tensor(beat, device=dev)[None].to(m.dtype)], 1)  # (1, token_dim)
+            p.clock.forget(index * CODE_FRAMES - REACH)
         m = m.expand(p.up.shape[0], -1).to(self.gpt_dtype)              # (B, music_dim): one song
         synchronize(dev)
         t2 = time.perf_counter()
@@ -199,7 +208,7 @@ def bench_preset(name: str, steps: int = 200, recompute_steps: int = 40,
         recompute, window = b.recompute()
         for _ in range(W + 5):                     # fill the ring: steady state from here on
             b.step(pc, cached, b.audio_block())
-        m = torch.zeros(dancers, b.gpt.cfg.music_dim, device=b.device, dtype=b.gpt_dtype)
+        m = torch.zeros(dancers, b.gpt.token_dim, device=b.device, dtype=b.gpt_dtype)
         for _ in range(W - 1):                     # a full window for the recompute path
             window.append((m, pc.up, pc.down))
         for _ in range(3):

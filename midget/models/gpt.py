@@ -166,7 +166,7 @@ class CrossCondGPT(nn.Module):
         self.start_up, self.start_down = cfg.n_codes_up, cfg.n_codes_down  # START token ids
         self.two_streams = cfg.n_codes_down > 0
         self.tokens_per_step = 3 if self.two_streams else 2          # [music | upper | lower]
-        self.music_proj = nn.Linear(cfg.music_dim, C)
+        self.music_proj = nn.Linear(cfg.music_dim + cfg.beat_dim, C)  # the extractor's token [+ beat clock]
         self.tok_up = nn.Embedding(cfg.n_codes_up + 1, C)
         if self.two_streams:
             self.tok_down = nn.Embedding(cfg.n_codes_down + 1, C)
@@ -204,6 +204,11 @@ class CrossCondGPT(nn.Module):
     @property
     def lookahead(self) -> int:
         return self.cfg.lookahead_codes
+
+    @property
+    def token_dim(self) -> int:
+        """Width of a step's music input: the extractor's token, then `beat_dim` beat-clock values."""
+        return self.cfg.music_dim + self.cfg.beat_dim
 
     # --- training ---------------------------------------------------------------------
 
@@ -259,8 +264,8 @@ class CrossCondGPT(nn.Module):
         return self._logits(x.view(B, T, S, -1))
 
     def _check_inputs(self, music, up, down) -> None:
-        if music.ndim != 3 or music.shape[2] != self.cfg.music_dim:
-            raise MidgetError(f"gpt input: music must be (batch, steps, {self.cfg.music_dim}), "
+        if music.ndim != 3 or music.shape[2] != self.token_dim:
+            raise MidgetError(f"gpt input: music must be (batch, steps, {self.token_dim}), "
                               f"got {tuple(music.shape)}")
         if (down is not None) != self.two_streams:
             raise MidgetError("gpt input: lower-body codes are needed by a two-stream GPT and refused "
@@ -333,6 +338,8 @@ def _check_config(cfg: GPTConfig) -> None:
         problems.append(f"n_embd {cfg.n_embd} must split into {cfg.n_head} heads of even width")
     if cfg.lookahead_codes not in (0, 1):
         problems.append(f"lookahead_codes must be 0 or 1, got {cfg.lookahead_codes}")
+    if cfg.beat_dim < 0:
+        problems.append(f"beat_dim must be 0 or more, got {cfg.beat_dim}")
     if cfg.context < 1 or cfg.n_layer_base < 0 or cfg.n_layer_head < 0 \
             or cfg.n_layer_base + cfg.n_layer_head < 1:
         problems.append("context and the layer count must be at least 1")

@@ -143,8 +143,8 @@ class PoseRegressionGPT(CrossCondGPT):
         return super().teacher_forcing(music, up, down)
 
     def _check_inputs(self, music, up, down) -> None:
-        if music.ndim != 3 or music.shape[2] != self.cfg.music_dim:
-            raise MidgetError(f"gpt input: music must be (batch, steps, {self.cfg.music_dim}), "
+        if music.ndim != 3 or music.shape[2] != self.token_dim:
+            raise MidgetError(f"gpt input: music must be (batch, steps, {self.token_dim}), "
                               f"got {tuple(music.shape)}")
         steps = tuple(music.shape[:2])
         if down is None or up.shape != (*steps, UP_CHUNK) or down.shape != (*steps, DOWN_CHUNK):

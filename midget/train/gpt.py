@@ -45,7 +45,8 @@ from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 
 from midget import losses
-from midget.audio.features import feature_dim
+from midget.audio.features import BEAT_TRACKERS, feature_dim
+from midget.beatguide import BEAT_INPUTS
 from midget.bundle import Bundle, build_gpt, build_music, save_bundle
 from midget.config import CODE_FRAMES, AblationConfig, ModelConfig, TrainConfig
 from midget.data import paired as P
@@ -70,11 +71,16 @@ class MusicToDance(nn.Module):
         self.register_buffer("feat_mean", torch.zeros(d))
         self.register_buffer("feat_std", torch.ones(d))
 
-    def forward(self, feats: torch.Tensor, up: torch.Tensor, down: torch.Tensor | None, code_noise: float = 0.0):
+    def forward(self, feats: torch.Tensor, up: torch.Tensor, down: torch.Tensor | None, code_noise: float = 0.0,
+                beat_in: torch.Tensor | None = None):
         """feats (B, W, D) raw frontend features, codes (B, N) -> logits for chunks 1..N-1
-        (without a VQ-VAE: pose chunks (B, N, 360 | 216) -> predicted chunks)."""
+        (without a VQ-VAE: pose chunks (B, N, 360 | 216) -> predicted chunks). A GPT with
+        beat inputs takes them from beat_in (B, W, E), frame 8j holding chunk j's."""
         tokens = self.music((feats - self.feat_mean) / self.feat_std)              # (B, N, M)
         music_in, up_in, down_in, up_t, down_t = self.gpt.teacher_forcing(tokens, up, down)
+        if self.gpt.cfg.beat_dim:  # target chunk j's beat clock, as the session appends it
+            beat = beat_in[:, ::CODE_FRAMES][:, 1:up.shape[1]]                      # (B, N-1, E)
+            music_in = torch.cat([music_in, beat.to(music_in.dtype)], -1)           # (B, N-1, M + E)
         if code_noise > 0:  # corrupted history: the beat has to come from the music
             up_in = corrupt(up_in, code_noise, self.gpt.cfg.n_codes_up)
             if down_in is not None:
@@ -109,17 +115,21 @@ class Run:
 
 # ----------------------------------------------------------------------------- build
 
-def stage2_config(vq_cfg: ModelConfig, preset_cfg: ModelConfig, lookahead: int) -> ModelConfig:
+def stage2_config(vq_cfg: ModelConfig, preset_cfg: ModelConfig, lookahead: int, beat_input: bool = False,
+                  beat_tracker: str | None = None) -> ModelConfig:
     """The preset's extractor/GPT sized to the stage-1 VQ-VAE, the frontend and the
     ablation switches of `vq_cfg` (one code stream: n_codes_down = 0; stacked music
-    frames: music_dim = 8 x the feature dimension)."""
+    frames: music_dim = 8 x the feature dimension); `beat_input`: the GPT also takes the beat
+    clock's values (`beatguide.BEAT_INPUTS` per token); `beat_tracker` sets the frontend's."""
     ab = vq_cfg.ablation
-    music = dataclasses.replace(preset_cfg.music, in_dim=feature_dim(vq_cfg.features))
+    features = vq_cfg.features if beat_tracker is None else dataclasses.replace(vq_cfg.features,
+                                                                                beat_tracker=beat_tracker)
+    music = dataclasses.replace(preset_cfg.music, in_dim=feature_dim(features))
     gpt = dataclasses.replace(preset_cfg.gpt, n_codes_up=vq_cfg.vqvae.n_codes,
                               n_codes_down=vq_cfg.vqvae.n_codes if ab.two_codebooks else 0,
                               music_dim=music.width if ab.extractor else CODE_FRAMES * music.in_dim,
-                              lookahead_codes=lookahead)
-    return dataclasses.replace(vq_cfg, music=music, gpt=gpt, gpt_train=preset_cfg.gpt_train)
+                              lookahead_codes=lookahead, beat_dim=BEAT_INPUTS if beat_input else 0)
+    return dataclasses.replace(vq_cfg, features=features, music=music, gpt=gpt, gpt_train=preset_cfg.gpt_train)
 
 
 def stage1(vqvae_run, ablation: AblationConfig | None, preset_name: str | None,
@@ -153,14 +163,16 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
           augment: bool = True, seed: int | None = None, beat_weight: float | None = None,
           code_noise: float | None = None, single_step: bool | None = None,
           ablation: AblationConfig | None = None, preset_name: str | None = None,
-          compile_model: bool = False) -> Run:
+          compile_model: bool = False, beat_input: bool = False, beat_tracker: str | None = None) -> Run:
     from midget.config import preset
 
     rt = L.setup_runtime(device)
     vqvae, vq_cfg = stage1(vqvae_run, ablation, preset_name, rt.device)
     if lookahead not in (0, 1):
         raise MidgetError(f"--lookahead must be 0 or 1, got {lookahead}")
-    cfg = stage2_config(vq_cfg, preset(vq_cfg.preset), lookahead)
+    if beat_tracker not in (None, *BEAT_TRACKERS):
+        raise MidgetError(f"--beat-tracker must be one of {', '.join(BEAT_TRACKERS)}, got {beat_tracker!r}")
+    cfg = stage2_config(vq_cfg, preset(vq_cfg.preset), lookahead, beat_input, beat_tracker)
     tc = L.dataclass_replace(cfg.gpt_train, steps=steps, batch=batch, seed=seed,
                              beat_align_weight=beat_weight, code_noise=code_noise, single_step=single_step)
     cfg = dataclasses.replace(cfg, gpt_train=tc)
@@ -172,11 +184,12 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
     augment = augment and (vqvae_run is None or stage1_augmented(vqvae_run) is not False)
     root = L.resolve_data(data, vq_cfg.preset, cache_dir, seed=tc.seed, rt=rt)
     feat_cache = out / "features" if not _writable(root) else None
+    beat_la = lookahead if cfg.gpt.beat_dim else None
     if rt.is_main:  # analyse the music once; other ranks read the cache
         P.load_paired(root, "val", tc.window, tc.window, cfg.features, feat_cache)
     rt.barrier()
-    train = P.load_paired(root, "train", tc.window, tc.stride, cfg.features, feat_cache)
-    val = P.load_paired(root, "val", tc.window, tc.window, cfg.features, feat_cache)
+    train = P.load_paired(root, "train", tc.window, tc.stride, cfg.features, feat_cache, beat_la)
+    val = P.load_paired(root, "val", tc.window, tc.window, cfg.features, feat_cache, beat_la)
     settings = {"data": str(root), "vqvae_run": None if vqvae_run is None else str(Path(vqvae_run).resolve()),
                 "augment": augment, "world_size": rt.world_size}
 
@@ -230,15 +243,16 @@ def _writable(root: Path) -> bool:
 # ----------------------------------------------------------------------------- loss
 
 def batch_loss(run: Run, raw: torch.Tensor, feats: torch.Tensor, beats: torch.Tensor,
-               model: nn.Module | None = None) -> tuple[torch.Tensor, dict]:
-    """Loss of one batch (raw motion (B, W, 24, 3), feats (B, W, D), beats (B, W))."""
+               model: nn.Module | None = None, beat_in: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
+    """Loss of one batch (raw motion (B, W, 24, 3), feats (B, W, D), beats (B, W), beat
+    inputs (B, W, E) for a GPT that takes them)."""
     vq, tc = run.vqvae, run.train_cfg
     if isinstance(vq, ChunkPoses):
-        return regression_loss(run, raw, feats, beats, model)
+        return regression_loss(run, raw, feats, beats, model, beat_in)
     with torch.no_grad():
         up, down = vq.encode(vq.normalisation.apply(W.raw_to_features(raw)))       # (B, N); down None: one stream
     noise = tc.code_noise if model is None else 0.0  # validation sees clean history
-    logits_up, logits_down, up_t, down_t = (model or run.step_model)(feats, up, down, noise)
+    logits_up, logits_down, up_t, down_t = (model or run.step_model)(feats, up, down, noise, beat_in)
     last = slice(-1, None) if tc.single_step else slice(None)  # single_step: one target per window
     ce_up = F.cross_entropy(logits_up[:, last].flatten(0, 1).float(), up_t[:, last].flatten())
     total = ce_up
@@ -270,13 +284,13 @@ def teacher_then_last(probs: torch.Tensor, target: torch.Tensor) -> torch.Tensor
 
 
 def regression_loss(run: Run, raw: torch.Tensor, feats: torch.Tensor, beats: torch.Tensor,
-                    model: nn.Module | None = None) -> tuple[torch.Tensor, dict]:
+                    model: nn.Module | None = None, beat_in: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
     """Loss of the "w/o VQ-VAE" ablation: the predicted pose chunks against the real ones
     (the reconstruction loss), plus the beat-align loss on the predicted joints."""
     vq, tc = run.vqvae, run.train_cfg
     x = vq.normalisation.apply(W.raw_to_features(raw))                              # (B, W, 72)
     up, down = vq.encode(x)                                                         # (B, N, 360 | 216)
-    pred_up, pred_down, _, _ = (model or run.step_model)(feats, up, down)           # (B, N-1, 360 | 216)
+    pred_up, pred_down, _, _ = (model or run.step_model)(feats, up, down, 0.0, beat_in)  # (B, N-1, 360 | 216)
     pred, target = vq.decode(pred_up, pred_down), x[:, CODE_FRAMES:]                # (B, 8(N-1), 72)
     span = slice(None)
     if tc.single_step:  # only the last chunk is predicted; the real frames come before it
@@ -293,10 +307,10 @@ def regression_loss(run: Run, raw: torch.Tensor, feats: torch.Tensor, beats: tor
 
 def train_step(run: Run) -> dict:
     per_rank = run.train_cfg.batch // run.rt.world_size
-    raw, feats, beats = run.train.sample(per_rank, run.generator, run.settings["augment"])
+    raw, feats, beats, beat_in = run.train.sample(per_rank, run.generator, run.settings["augment"])
     dev = run.rt.device
     with run.rt.autocast():
-        loss, parts = batch_loss(run, raw.to(dev), feats.to(dev), beats.to(dev))
+        loss, parts = batch_loss(run, raw.to(dev), feats.to(dev), beats.to(dev), beat_in=beat_in.to(dev))
     run.optimizer.zero_grad(set_to_none=True)
     loss.backward()
     run.optimizer.step()
@@ -328,8 +342,8 @@ def validate(run: Run, songs: int = VAL_SONGS, seconds: float = VAL_SECONDS) -> 
     model.eval()
     dev = run.rt.device
     sums, n = {}, 0
-    for raw, feats, beats in run.val.batches(16):
-        _, parts = batch_loss(run, raw.to(dev), feats.to(dev), beats.to(dev), model=model)
+    for raw, feats, beats, beat_in in run.val.batches(16):
+        _, parts = batch_loss(run, raw.to(dev), feats.to(dev), beats.to(dev), model=model, beat_in=beat_in.to(dev))
         for k, v in parts.items():
             sums[k] = sums.get(k, 0.0) + float(v) * len(raw)
         n += len(raw)
@@ -419,15 +433,18 @@ def train_gpt(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None =
               augment: bool = True, seed: int | None = None, beat_weight: float | None = None,
               code_noise: float | None = None, progress: bool = True, single_step: bool | None = None,
               ablation: AblationConfig | None = None, preset_name: str | None = None,
-              compile_model: bool = False) -> dict:
+              compile_model: bool = False, beat_input: bool = False, beat_tracker: str | None = None) -> dict:
     """Train (or resume) stage 2; returns the last validation metrics and the bundle path.
 
     `ablation` sets the model-structure switches (default: those of the VQ-VAE run); with
     ``ablation.vqvae`` False, `vqvae_run` is None and `preset_name` names the preset.
-    `single_step` trains on each window's last code only.
+    `single_step` trains on each window's last code only. `beat_input`: the GPT also reads
+    the beat clock's prediction for each chunk (`beatguide.chunk_beat_input`);
+    `beat_tracker`: the frontend's beat tracker ("grid" or "pll"; default the VQ-VAE run's).
     """
     run = build(vqvae_run, data, out, lookahead, steps, batch, device, resume, cache_dir, augment,
-                seed, beat_weight, code_noise, single_step, ablation, preset_name, compile_model)
+                seed, beat_weight, code_noise, single_step, ablation, preset_name, compile_model,
+                beat_input, beat_tracker)
     try:
         metrics = loop(run, progress)
         bundle = export(run, metrics)
