@@ -180,3 +180,13 @@ def test_step_bench_takes_the_beat_clock_step_by_step(one_torch_thread):
         for _ in range(6):
             b.step(p, step, b.audio_block())
     assert p.chunks == 6 and p.clock.frames == 6 * CODE_FRAMES
+
+
+def test_bench_gpt_times_a_rigged_decoder_with_beat_inputs(capsys, one_torch_thread):
+    from midget.models.bench import bench_gpt
+
+    [row] = bench_gpt(presets=("tiny",), steps=4, recompute_steps=2, threads=1, pose="rotations",
+                      beat_input=True)
+    assert (row["pose"], row["beat_input"]) == ("rotations", True) and row["cache_p50"] > 0
+    head = capsys.readouterr().out.splitlines()[0]
+    assert "music extractor + beat clock + GPT step" in head and "(rotations + forward kinematics)" in head

@@ -53,7 +53,8 @@ def _gpt(args) -> int:
     from midget.models.bench import bench_gpt
 
     bench_gpt(presets=args.presets, threads=args.threads, device=args.device, dancers=args.dancers,
-              guide=args.beat_guide, precision=args.precision, compiled=args.compile)
+              guide=args.beat_guide, precision=args.precision, compiled=args.compile, pose=args.pose,
+              beat_input=args.beat_input)
     return 0
 
 
@@ -248,6 +249,11 @@ def register(sub) -> None:
     add_beat_guide_arg(p)
     p.add_argument("--precision", choices=("fp32", "bf16", "fp16", "int8"), default="fp32",
                    help="gpt target: the GPT's arithmetic (int8: GPT and extractor, CPU only)")
+    p.add_argument("--pose", choices=("joints", "rotations"), default="joints",
+                   help="gpt target: the decoder's output, free joints or rotations on SMPL's skeleton "
+                        "with forward kinematics (docs/rig.md; default joints)")
+    p.add_argument("--beat-input", action="store_true",
+                   help="gpt target: a GPT that reads the beat clock every step (train gpt --beat-input)")
     p.add_argument("--train-steps", type=int, default=40,
                    help="optimiser steps a stage for the train target (default 40)")
     p.add_argument("--compile", action="store_true",

@@ -39,7 +39,7 @@ import numpy as np
 import torch
 
 from midget.audio.features import MusicFrontend
-from midget.beatguide import BEAT_GUIDE, REACH, BeatClock, chunk_beat_input, guided_decode, near_beats
+from midget.beatguide import BEAT_GUIDE, BEAT_INPUTS, REACH, BeatClock, chunk_beat_input, guided_decode, near_beats
 from midget.bundle import Bundle
 from midget.models.int8 import Int8Linear
 from midget.config import CODE_FRAMES, ModelConfig, preset
@@ -196,11 +196,20 @@ def _pct(xs: list[float], q: float) -> float:
     return 1000.0 * float(np.percentile(np.asarray(xs), q))
 
 
+def model_variant(name: str, pose: str = "joints", beat_input: bool = False) -> ModelConfig:
+    """A preset with the decoder's pose output (`vqvae.pose`) and the GPT's beat inputs set."""
+    cfg = preset(name)
+    return replace(cfg, vqvae=replace(cfg.vqvae, pose=pose),
+                   gpt=replace(cfg.gpt, beat_dim=BEAT_INPUTS if beat_input else 0))
+
+
 def bench_preset(name: str, steps: int = 200, recompute_steps: int = 40,
                  device: str | torch.device = "cpu", dancers: int = 1, guide: int = BEAT_GUIDE,
-                 precision: str = "fp32", compiled: bool = False) -> dict:
+                 precision: str = "fp32", compiled: bool = False, pose: str = "joints",
+                 beat_input: bool = False) -> dict:
     """Time `steps` cached steps and `recompute_steps` recomputed ones, interleaved."""
-    b = StepBench(preset(name), device=device, guide=guide, precision=precision, compiled=compiled)
+    b = StepBench(model_variant(name, pose, beat_input), device=device, guide=guide, precision=precision,
+                  compiled=compiled)
     W = b.gpt.cfg.context
     with torch.inference_mode():
         pc, pr = b.new_pipeline(dancers), b.new_pipeline(dancers)
@@ -224,7 +233,7 @@ def bench_preset(name: str, steps: int = 200, recompute_steps: int = 40,
                     times_r[k].append(v)
     row = {"preset": name, "gpt_params": b.gpt_params, "context": W,
            "steps": steps, "recompute_steps": recompute_steps, "dancers": dancers, "guide": guide,
-           "precision": precision, "compiled": compiled,
+           "precision": precision, "compiled": compiled, "pose": pose, "beat_input": beat_input,
            "device": describe(b.device), "weights_mb": streamed_bytes(b) / 1e6}
     for part in ("features", "music", "gpt", "decode"):
         row[f"{part}_p50"] = _pct(times_c[part], 50)
@@ -244,7 +253,10 @@ def format_table(rows: list[dict], threads: int, load: tuple[float, float],
     decode = f"decode of {guide} beat-guided candidates a dancer" if guide > 1 else "decode"
     precision = rows[0]["precision"] if rows else "fp32"
     compiled = " (GPT, extractor and decoder steps compiled)" if rows and rows[0]["compiled"] else ""
-    head = (f"one step = features for 8 frames + music extractor + GPT step + {decode}; GPT {precision}"
+    if rows and rows[0].get("pose") == "rotations":
+        decode += " (rotations + forward kinematics)"
+    beat = " + beat clock" if rows and rows[0].get("beat_input") else ""
+    head = (f"one step = features for 8 frames + music extractor{beat} + GPT step + {decode}; GPT {precision}"
             + (" (extractor int8 too)" if precision == "int8" else "") + compiled + "; "
             f"budget {BUDGET_MS:.1f} ms; models on {device}, torch threads {threads} on "
             f"{os.cpu_count()} CPUs (1-min load {load[0]:.1f} before, {load[1]:.1f} after); times in ms")
@@ -277,13 +289,14 @@ def format_table(rows: list[dict], threads: int, load: tuple[float, float],
 def bench_gpt(presets=("tiny", "small", "paper"), steps: int = 200, recompute_steps: int = 40,
               threads: int = 2, file=None, device: str | torch.device = "cpu",
               dancers=(1,), guide: int = BEAT_GUIDE, precision: str = "fp32",
-              compiled: bool = False) -> list[dict]:
-    """Time one live step for each preset and batch of dancers; prints a table and returns its rows."""
+              compiled: bool = False, pose: str = "joints", beat_input: bool = False) -> list[dict]:
+    """Time one live step for each preset and batch of dancers; prints a table and returns its rows.
+    `pose` "rotations": a rigged decoder; `beat_input`: a GPT that reads the beat clock."""
     file = file or sys.stdout
     before, load0 = torch.get_num_threads(), os.getloadavg()[0]
     torch.set_num_threads(threads)
     try:
-        rows = [bench_preset(name, steps, recompute_steps, device, n, guide, precision, compiled)
+        rows = [bench_preset(name, steps, recompute_steps, device, n, guide, precision, compiled, pose, beat_input)
                 for name in presets for n in dancers]
         bandwidth = read_bandwidth() if torch.device(device).type == "cpu" else None
     finally:
