@@ -21,13 +21,16 @@ legs (hip, knee, ankle, toe of each side):
    below the floor. The pinned height then eases down until the toe is on the floor
    (`floor + clearance`), at most `settle_speed`.
 3. Two-bone IK puts the ankle on the target: the knee turns about its hinge (the knee's own
-   x axis, about which SMPL's knee flexes; for joints, the pelvis's left-right axis square
-   to the thigh) by the angle that gives the target's distance from the hip (solved exactly
-   for that axis, on the flexed side unless the knee is hyperextended by more than
-   `hyperextend_tol` radians), then the whole leg swings about the hip (the minimal
-   rotation) onto the target. With rotations the hip, knee and ankle local rotations are
-   replaced and the leg's joints are their forward kinematics on SMPL's skeleton, so bone
-   lengths stay exact and `skeleton.fk(rot, root) == joints` (float32 rounding).
+   x axis, about which SMPL's knee flexes; for joints, the axis square to the leg and to the
+   foot's direction: the knee bends over the toes) by the angle that gives the target's
+   distance from the hip, solved exactly for that axis, on the flexed side unless the raw
+   knee is hyperextended about it by more than `hyperextend_tol` radians; then the whole leg
+   swings about the hip (the minimal rotation) onto the target. Near the leg's full reach the
+   distance is approached softly (soft IK over the last `soft` metres; a target no farther
+   from the hip than the raw ankle stays exact), so the knee does not snap straight. With rotations the
+   hip, knee and ankle local rotations are replaced and the leg's joints are their forward
+   kinematics on SMPL's skeleton, so bone lengths stay exact and
+   `skeleton.fk(rot, root) == joints` (float32 rounding).
 4. At release the correction (the ankle's offset and the foot's rotation, target against
    raw) fades out with a smoothstep over at least `release_frames` frames, longer for a
    large correction, so that the ankle and the toe move at most `release_speed` faster than
@@ -173,7 +176,7 @@ class FootLock:
                  enter_speed: float = 0.5, exit_speed: float = 1.0, exit_frames: int = 2,
                  max_drift: float = 0.10, max_turn: float = 40.0, reach_tol: float = 0.01,
                  release_frames: int = 12, release_speed: float = 0.6, settle_speed: float = 0.1,
-                 hyperextend_tol: float = 0.05):
+                 hyperextend_tol: float = 0.05, soft: float = 0.02):
         if exit_frames < 1:
             raise MidgetError(f"FootLock: exit_frames must be at least 1, got {exit_frames}")
         if release_frames < 1:
@@ -192,6 +195,7 @@ class FootLock:
         self.release_speed = float(release_speed)
         self.settle = float(settle_speed) / self.fps
         self.hyperextend_tol = float(hyperextend_tol)
+        self.soft = float(soft)
         self.n = 0
         self.reset(dancers)
 
@@ -240,9 +244,11 @@ class FootLock:
             hinge = g_knee[..., :, 0]                                     # the knee's x axis: flexion is +
             chain = (g0, g_hip, g_knee)
         else:
-            side = _unit(J[:, :, 1] - J[:, :, 2])[:, :, None]             # the pelvis's left-right axis
-            thigh = _unit(knee - hip)
-            hinge = _unit(side - _dot(side, thigh)[..., None] * thigh)
+            # the knee's hinge: square to the leg (hip to ankle) and to where the foot points
+            # (the knee bends over the toes), leaning on the pelvis's left-right axis for a foot
+            # that points along the leg
+            side = _unit(J[:, :, 1] - J[:, :, 2])[:, :, None]
+            hinge = _unit(_cross(_unit(toe - ankle), _unit(ankle - hip)) + 0.1 * side)
             foot = toe - ankle                                            # (N, T, 2, 3) foot vectors
             chain = None
         plan = self._plan(hip, knee, ankle, toe, foot, hinge)
@@ -384,11 +390,20 @@ class FootLock:
         u_par = _dot(u, m)[:, None] * m
         u_perp, mxu = u - u_par, _cross(m, u)
         A, B = _dot(w, u_perp), _dot(w, mxu)
-        C = (_dot(d, d) - _dot(w, w) - _dot(u, u)) / 2.0 - _dot(w, u_par)
+        ww, uu, wu = _dot(w, w), _dot(u, u), _dot(w, u_par)
         rho = np.maximum(np.hypot(A, B), 1e-12)
+        # soft IK: a target near the leg's full reach L is approached softly, so the knee does
+        # not snap straight: exact up to L0 = max(L - soft, the raw ankle's distance), then
+        # L0 + z (1 - exp(-(|d| - L0) / z)) with z = L - L0 (slope 1 at L0, never quite L)
+        full = np.sqrt(np.maximum(ww + uu + 2.0 * (wu + rho), 0.0))
+        dn = np.sqrt(_dot(d, d))
+        start = np.maximum(full - self.soft, np.sqrt(_dot(c - a, c - a)))
+        z = np.maximum(full - start, 1e-9)
+        dn = np.where(dn > start, start - z * np.expm1(-np.maximum(dn - start, 0.0) / z), dn)
+        C = (dn * dn - ww - uu) / 2.0 - wu
         psi = np.arctan2(B, A)                                   # the straightest knee about this axis
         alpha = np.arccos(np.clip(C / rho, -1.0, 1.0))
-        phi = psi + np.where(psi > self.hyperextend_tol, -alpha, alpha)   # stay on the flexed side
+        phi = psi + np.where(psi > self.hyperextend_tol, -alpha, alpha)   # the raw knee's side
         cos, sin = np.cos(phi)[:, None], np.sin(phi)[:, None]
         u_new = u_par + cos * u_perp + sin * mxu
         r2 = _swing(w + u_new, d)                                 # then the whole leg about the hip

@@ -182,6 +182,22 @@ def test_release_is_blended_with_a_bounded_step(with_rotations):
     assert (toe_speed < 1e-3).mean() > 0.5       # held most of the time; a steady drift is caught up in blends
 
 
+def test_a_pin_out_of_reach_is_approached_softly_then_let_go():
+    # nearly straight legs, the body moving away from the planted feet: the knees straighten
+    # softly (no snap), the pin lets go when the leg cannot reach it, and the blend is bounded
+    t_len = 90
+    root = np.stack([0.4 * np.arange(t_len) / FPS, np.zeros(t_len)], -1)
+    j, r = motion(root, aa=leg_pose(-0.1, 0.2))
+    lock = FootLock(1, max_drift=1.0, max_turn=90.0)
+    out, out_r = chunked(lock, j, r)
+    assert lock.stats["unreachable"] >= 2
+    bound = lock.release_speed / FPS
+    for side in range(2):
+        added = leg_steps(out, side) - leg_steps(j, side)              # knee, ankle, toe
+        assert added.max() <= bound + 1e-4, added.max()               # a hard clamp: the knee 1.7 cm
+    assert np.abs(fk_of(out, out_r) - out).max() < 1e-5
+
+
 def test_release_when_the_foot_lifts_is_smooth():
     # planted, then the raw left foot rises quickly: the lock lets go on the first frames of the
     # lift and the output's steps stay within the raw steps plus the bound
