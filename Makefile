@@ -55,9 +55,10 @@ DEFAULT_DATA := synthetic:600x32
 DEFAULT_RUN := runs/default
 default-model: setup
 	OMP_NUM_THREADS=1 $(VENV)/bin/midget train vqvae --preset small --data $(DEFAULT_DATA) --seed 0 \
-	  --steps 2000 --out $(DEFAULT_RUN)/vqvae
+	  --steps 2000 --pose rotations --contact-weight 1 --out $(DEFAULT_RUN)/vqvae
 	OMP_NUM_THREADS=1 $(VENV)/bin/midget train gpt --vqvae $(DEFAULT_RUN)/vqvae --data $(DEFAULT_DATA) \
-	  --seed 0 --steps 1000 --lookahead 0 --code-noise 0.15 --out $(DEFAULT_RUN)/gpt
+	  --seed 0 --steps 1000 --lookahead 0 --code-noise 0.15 --beat-input --beat-tracker pll \
+	  --out $(DEFAULT_RUN)/gpt
 	rm -rf midget/weights/default && cp -r $(DEFAULT_RUN)/gpt/bundle midget/weights/default
 	$(VENV)/bin/midget selfcheck --record          # what it generates on this machine: `midget selfcheck` compares
 	$(VENV)/bin/python -c "from midget.bundle import load_bundle; load_bundle('default'); print('installed midget/weights/default')"

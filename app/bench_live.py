@@ -67,11 +67,12 @@ def song_source(seconds: float, path: str | None = None, blocksize: int = 256, s
 
 
 def bench_live(bundle, seconds: float = 60.0, blocksize: int = 256, sr: int = 48000,
-               beat_guide: int = BEAT_GUIDE, path: str | None = None, dancers: int = 1) -> dict:
+               beat_guide: int = BEAT_GUIDE, path: str | None = None, dancers: int = 1,
+               foot_lock: bool = True) -> dict:
     from app.engine import Engine
 
     src = song_source(seconds, path, blocksize, sr)
-    eng = Engine(bundle, src, beat_guide=beat_guide, dancers=dancers)
+    eng = Engine(bundle, src, beat_guide=beat_guide, dancers=dancers, foot_lock=foot_lock)
     trail = []
     eng.start()
     try:

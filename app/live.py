@@ -38,6 +38,7 @@ class LiveOptions:
     temperature: float = 1.0
     top_k: int | None = None
     beat_guide: int = BEAT_GUIDE
+    foot_lock: bool = True          # planted feet pinned in what is shown, sent and recorded
     dancers: int = 1
     playback: bool = True
     blocksize: int = 256
@@ -93,7 +94,8 @@ class LiveApp:
         self.source = source or open_live_source(opts.input, playback=opts.playback,
                                                  blocksize=opts.blocksize, latency=opts.latency)
         self.engine = Engine(self.bundle, self.source, dancers=opts.dancers, seed=opts.seed,
-                             temperature=opts.temperature, top_k=opts.top_k, beat_guide=opts.beat_guide)
+                             temperature=opts.temperature, top_k=opts.top_k, beat_guide=opts.beat_guide,
+                             foot_lock=opts.foot_lock)
         self.senders = []
         if opts.vmc:
             from app.vmc import VMCSender
@@ -183,7 +185,7 @@ class LiveApp:
             self.bundle = job.result
             self.engine = Engine(self.bundle, self.source, dancers=self.engine.session.n, seed=self.opts.seed,
                                  temperature=self.engine.session.temperature, top_k=self.opts.top_k,
-                                 beat_guide=self.opts.beat_guide)
+                                 beat_guide=self.opts.beat_guide, foot_lock=self.opts.foot_lock)
             self.engine.start()
         self.say(f"model {job.name}")
         return True

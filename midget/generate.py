@@ -23,6 +23,11 @@ code pairs per dancer from the GPT's distribution, decodes all of them in one ba
 and keeps, per dancer, the pair whose 8 frames pause nearest the beats of the causal beat
 clock. K 0 or 1 is plain sampling; greedy decoding (temperature 0) is never guided.
 
+Foot lock (`foot_lock`, on by default; midget/footlock.py): what leaves the session, every
+chunk's joints and rotations, has its planted feet held where they landed (two-bone IK on
+the legs, causal, blended out at release). The model's own state (the decoder, the beat
+guidance's last frame) keeps the decoded motion, so the codes do not depend on it.
+
 Beat inputs (`GPTConfig.beat_dim` > 0, `midget train gpt --beat-input`): the music token of
 each step is followed by what the beat clock knows of the chunk it conditions
 (`beatguide.chunk_beat_input`: where the beats fall in its 8 frames, and the beat phase),
@@ -52,6 +57,7 @@ from midget.beatguide import BEAT_GUIDE, REACH, BeatClock, chunk_beat_input, gui
 from midget.bundle import Bundle
 from midget.config import CODE_FRAMES
 from midget.errors import MidgetError
+from midget.footlock import FootLock
 from midget.motion import Motion
 
 
@@ -85,7 +91,8 @@ class DanceSession:
 
     def __init__(self, bundle: Bundle, seed: int = 0, temperature: float = 1.0,
                  top_k: int | None = None, lookahead: int | None = None, dancers: int = 1,
-                 seed_joints: np.ndarray | None = None, beat_guide: int = BEAT_GUIDE):
+                 seed_joints: np.ndarray | None = None, beat_guide: int = BEAT_GUIDE,
+                 foot_lock: bool = True):
         if dancers < 1:
             raise MidgetError(f"dancers must be at least 1, got {dancers}")
         if beat_guide < 0:
@@ -100,6 +107,7 @@ class DanceSession:
         self.lookahead = bundle.cfg.gpt.lookahead_codes
         self.continuous = not bundle.cfg.ablation.vqvae   # the GPT regresses pose chunks
         self.beat_guide = int(beat_guide)                 # code pairs drawn per step (midget/beatguide.py)
+        self.footlock = FootLock(dancers) if foot_lock else None   # planted feet stay put (midget/footlock.py)
         self.clock = BeatClock(bundle.cfg.features)
         self.device = next(bundle.gpt.parameters()).device
         self.dtype = next(bundle.gpt.parameters()).dtype      # the GPT's precision (Bundle.set_precision)
@@ -143,7 +151,9 @@ class DanceSession:
         up, down = b.vqvae.encode_joints(seed_pose)                   # (1, 1) codes, or (1, 1, P) pose chunks
         self.prev_up = up[:, 0].expand(n, *up.shape[2:]).clone()      # (N,) or (N, P)
         self.prev_down = None if down is None else down[:, 0].expand(n, *down.shape[2:]).clone()
-        self.last_pose = np.repeat(self.seed_joints[-1:], n, 0)     # (N, 24, 3) the newest frame emitted
+        self.last_pose = np.repeat(self.seed_joints[-1:], n, 0)     # (N, 24, 3) the newest frame decoded
+        if self.footlock is not None:
+            self.footlock.reset(dancers=n)
 
     # ------------------------------------------------------------------ steps
 
@@ -174,10 +184,12 @@ class DanceSession:
 
     def _chunk(self, joints: np.ndarray, up: torch.Tensor, down: torch.Tensor | None) -> PoseChunk:
         rot = self.dec_state.rotations                                    # (N, 8, 24, 3, 3) or None
-        chunk = PoseChunk(self.next_chunk, joints, self._codes(up), self._codes(down),
-                          None if rot is None else rot.float().cpu().numpy())
+        rot = None if rot is None else rot.float().cpu().numpy()
+        self.last_pose = joints[:, -1]        # the model's own motion: the guidance scores from it
+        if self.footlock is not None:         # what leaves the session: planted feet pinned
+            joints, rot = self.footlock(joints, rot)
+        chunk = PoseChunk(self.next_chunk, joints, self._codes(up), self._codes(down), rot)
         self.prev_up, self.prev_down = up, down
-        self.last_pose = joints[:, -1]
         self.next_chunk += 1
         return chunk
 
@@ -284,12 +296,12 @@ def warm_up(bundle: Bundle, dancers: int = 1, beat_guide: int = BEAT_GUIDE) -> N
 
 def generate(bundle: Bundle, song, sr: int | None = None, seed: int = 0, temperature: float = 1.0,
              top_k: int | None = None, dancers: int = 1, block: int = 1 << 15,
-             beat_guide: int = BEAT_GUIDE) -> Motion:
+             beat_guide: int = BEAT_GUIDE, foot_lock: bool = True) -> Motion:
     """A whole song (path or array at `sr`) -> Motion; the streaming session over the file
     (read block by block, so memory grows with the dance, not with the audio)."""
     from midget.audio.io import AudioStream
     session = DanceSession(bundle, seed=seed, temperature=temperature, top_k=top_k, dancers=dancers,
-                           beat_guide=beat_guide)
+                           beat_guide=beat_guide, foot_lock=foot_lock)
     chunks: list[PoseChunk] = []
     with contextlib.ExitStack() as stack:
         if isinstance(song, np.ndarray):
@@ -323,7 +335,7 @@ def chunks_to_motion(chunks: list[PoseChunk], frames: int | None = None, dancers
 
 
 def dances_for_split(bundle: Bundle, real, progress=None, label: str | None = None,
-                     beat_guide: int = BEAT_GUIDE) -> dict:
+                     beat_guide: int = BEAT_GUIDE, foot_lock: bool = True) -> dict:
     """A dance for the song of every sequence of an evaluated split (`real`, a
     `midget.metrics.sources.RealSource`), seed k for the k-th sequence so the dancers of one
     song differ: the set `midget eval` scores a bundle by. Returns name -> joints
@@ -337,6 +349,6 @@ def dances_for_split(bundle: Bundle, real, progress=None, label: str | None = No
         song = real.music_file(name)
         if song is None:
             raise MidgetError(f"{name}: no music file to generate a dance for")
-        motion = generate(bundle, song, seed=k, beat_guide=beat_guide)
+        motion = generate(bundle, song, seed=k, beat_guide=beat_guide, foot_lock=foot_lock)
         out[name] = prepare_joints(motion.joints, motion.fps, "y", f"{label} on {song}")
     return out

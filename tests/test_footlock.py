@@ -323,3 +323,28 @@ def test_cost_per_chunk(dancers, capsys):
         with capsys.disabled():
             print(f"\nFootLock {dancers} dancer(s), {'rotations' if rotations is not None else 'joints'}: "
                   f"{np.median(ms):.3f} ms per chunk median, p99 {np.percentile(ms, 99):.3f} ms")
+
+
+def test_the_session_locks_what_it_emits_and_keeps_its_own_motion():
+    """DanceSession's foot lock changes the legs of what leaves the session, never the codes
+    (the model and the beat guidance keep the decoded motion), and a rigged model's output
+    is still the forward kinematics of its rotations."""
+    from conftest import tiny_bundle
+    from midget import skeleton as sk
+    from midget.audio.signals import click_track
+    from midget.generate import generate
+    from test_rig import rig_bundle
+
+    audio = click_track(120, 4.0, 44100)[0]
+    for b in (tiny_bundle(), rig_bundle()):
+        locked = generate(b, audio, 44100, seed=2)
+        raw = generate(b, audio, 44100, seed=2, foot_lock=False)
+        np.testing.assert_array_equal(locked.codes_up, raw.codes_up)
+        np.testing.assert_array_equal(locked.codes_down, raw.codes_down)
+        legs = [1, 2, 4, 5, 7, 8, 10, 11]
+        others = [j for j in range(24) if j not in legs]
+        np.testing.assert_array_equal(locked.joints[:, others], raw.joints[:, others])
+        if locked.rotations is not None:
+            fk = sk.fk(torch.as_tensor(locked.rotations, dtype=torch.float64),
+                       torch.as_tensor(locked.joints[:, 0], dtype=torch.float64)).numpy()
+            np.testing.assert_allclose(fk, locked.joints, atol=1e-5)

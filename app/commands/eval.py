@@ -86,7 +86,8 @@ def _names_bundle(spec: str) -> bool:
     return _is_bundle(path) or not path.exists() or _shipped_name(spec, path)
 
 
-def generate_from_bundle(spec: str, real, device="cpu", beat_guide: int = BEAT_GUIDE) -> dict:
+def generate_from_bundle(spec: str, real, device="cpu", beat_guide: int = BEAT_GUIDE,
+                         foot_lock: bool = True) -> dict:
     """Generate a dance for the song of every sequence of the evaluated split with the
     model bundle `spec` (a bundle directory or name), seed k for the k-th sequence, beat
     guidance `beat_guide`; returns name -> joints (60 fps, y-up)."""
@@ -99,7 +100,7 @@ def generate_from_bundle(spec: str, real, device="cpu", beat_guide: int = BEAT_G
         raise MidgetError(f"{spec}: {what} needs midget.bundle and midget.generate ({exc})") from None
 
     return dances_for_split(load_bundle(spec, device=device), real, _progress("generating"), label=spec,
-                            beat_guide=beat_guide)
+                            beat_guide=beat_guide, foot_lock=foot_lock)
 
 
 def _generated(args, real, from_bundle: bool) -> dict:
@@ -107,7 +108,7 @@ def _generated(args, real, from_bundle: bool) -> dict:
 
     path = Path(args.generated)
     if from_bundle:
-        return generate_from_bundle(args.generated, real, args.device, args.beat_guide)
+        return generate_from_bundle(args.generated, real, args.device, args.beat_guide, args.foot_lock)
     if not path.is_dir():
         raise MidgetError(f"{path}: expected a directory of motion files or a model bundle")
     return load_motion_dir(path, args.up, args.fps)
@@ -203,7 +204,8 @@ def run(args) -> int:
     split = args.split if args.real.startswith("aistpp:") else "every file"
     print(f"reference: {report.n_reference} real sequences from {args.real}; ground truth: "
           f"{report.settings['split_size']} ({split}); generated: {len(generated)}; "
-          f"energy: {args.energy}" + (f"; beat guide {args.beat_guide}" if from_bundle else ""))
+          f"energy: {args.energy}" + (f"; beat guide {args.beat_guide}; foot lock "
+                                      f"{'on' if args.foot_lock else 'off'}" if from_bundle else ""))
     if missing:
         print(f"no music beats for {len(missing)} generated: {', '.join(missing[:5])}"
               + (" ..." if len(missing) > 5 else ""))

@@ -14,6 +14,8 @@ def add_beat_guide_arg(p) -> None:
                    help=f"draw K code pairs a step and keep the one whose motion slows down on the "
                         f"beats and moves between them (default {BEAT_GUIDE}; 0 or 1: plain sampling; "
                         f"no effect at temperature 0)")
+    p.add_argument("--no-foot-lock", dest="foot_lock", action="store_false",
+                   help="show the decoder's raw motion: no pinning of planted feet (midget/footlock.py)")
 
 
 def check_beat_guide(args) -> None:
@@ -83,7 +85,8 @@ def run(args) -> int:
         raise MidgetError(f"{out.parent}: output directory does not exist")
     bundle = load_bundle(args.bundle, device=args.device, precision=args.precision)
     motion = generate(bundle, args.song, seed=args.seed, temperature=args.temperature,
-                      top_k=args.top_k, dancers=args.dancers, beat_guide=args.beat_guide)
+                      top_k=args.top_k, dancers=args.dancers, beat_guide=args.beat_guide,
+                      foot_lock=args.foot_lock)
     if args.dancers == 1 or out.suffix.lower() == ".npz":
         paths = [save_motion(out, motion)]
     else:

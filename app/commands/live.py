@@ -94,7 +94,8 @@ def run(args) -> int:
     from app.live import LiveApp, LiveOptions
 
     opts = LiveOptions(input=args.input, bundle=args.bundle, seed=args.seed, temperature=args.temperature,
-                       top_k=args.top_k, beat_guide=args.beat_guide, dancers=args.dancers, playback=not args.no_playback,
+                       top_k=args.top_k, beat_guide=args.beat_guide, foot_lock=args.foot_lock,
+                       dancers=args.dancers, playback=not args.no_playback,
                        blocksize=args.blocksize, latency=latency, fullscreen=args.fullscreen,
                        width=w, height=h, vmc=args.vmc, osc=args.osc, style=style_from_args(args),
                        record=args.record, device=args.device,

@@ -47,7 +47,8 @@ def run(args) -> int:
     bundle = load_bundle(args.bundle, device=args.device, precision=args.precision)
     source = open_source(args.song, playback=False, blocksize=512)
     engine = Engine(bundle, source, dancers=args.dancers, seed=args.seed,
-                    temperature=args.temperature, top_k=args.top_k, beat_guide=args.beat_guide)
+                    temperature=args.temperature, top_k=args.top_k, beat_guide=args.beat_guide,
+                    foot_lock=args.foot_lock)
     settings = {"input": args.song, "realtime": args.realtime, "command": "record"}
     rec = Recorder(args.out, engine, settings=settings, say=_say, realtime=args.realtime,
                    video=args.video, video_size=size).start()
