@@ -105,6 +105,11 @@ class GPTConfig:
     lookahead_codes: int = 0   # music token of step t is chunk t-1+lookahead (see gpt.py)
     rope_base: float = 10000.0  # rotary position frequencies over the code-step index
     beat_dim: int = 0          # beat-clock values appended to each music token (0: none; see beatguide.beat_inputs)
+    styles: tuple[str, ...] = ()  # style names, one learned embedding each added to the music token
+                                  # (empty: no style input; midget/style.py)
+
+    def __post_init__(self):
+        object.__setattr__(self, "styles", tuple(self.styles))
 
 
 @dataclass(frozen=True)

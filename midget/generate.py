@@ -33,6 +33,14 @@ each step is followed by what the beat clock knows of the chunk it conditions
 (`beatguide.chunk_beat_input`: where the beats fall in its 8 frames, and the beat phase),
 computed by the same function that made the training inputs, from the same past audio.
 
+Style (`style`, midget/style.py): a bundle trained with `--styles` takes a style name with
+every step, added to its music token. `style=NAME` holds one style; `"auto"` (and None, the
+default) follows the music: a `StyleFollower` reads the same frames the music tokens are made
+of, chunk by chunk, and the step of chunk t takes the style it named after the frames of
+chunk t's music token, so streaming = offline holds with auto too. `set_style` changes it
+live, from the next step on. A bundle without styles refuses any style name (auto and None
+change nothing there).
+
 Dancers share one batched GPT and decoder call; each has its own sampling generator
 (seed + k), so dancer k's dance does not depend on how many dancers run beside it only
 through sampling (they all hear the same music).
@@ -59,6 +67,7 @@ from midget.config import CODE_FRAMES
 from midget.errors import MidgetError
 from midget.footlock import FootLock
 from midget.motion import Motion
+from midget.style import AUTO, StyleFollower, check_style, pick_style, profiles
 
 
 @dataclass
@@ -92,7 +101,7 @@ class DanceSession:
     def __init__(self, bundle: Bundle, seed: int = 0, temperature: float = 1.0,
                  top_k: int | None = None, lookahead: int | None = None, dancers: int = 1,
                  seed_joints: np.ndarray | None = None, beat_guide: int = BEAT_GUIDE,
-                 foot_lock: bool = True):
+                 foot_lock: bool = True, style: str | None = None):
         if dancers < 1:
             raise MidgetError(f"dancers must be at least 1, got {dancers}")
         if beat_guide < 0:
@@ -115,7 +124,39 @@ class DanceSession:
         self.feat_mean = bundle.stats["feat_mean"].to(self.device, torch.float32)
         self.feat_std = bundle.stats["feat_std"].to(self.device, torch.float32)
         self.seed_joints = standing_pose() if seed_joints is None else np.asarray(seed_joints, np.float32)
+        self.styles = tuple(bundle.cfg.gpt.styles)        # the bundle's style names ((): none)
+        # auto's follower hears every chunk, so a switch to auto mid-session knows the music
+        self.follower = (StyleFollower(bundle.cfg.features, self.styles)
+                         if any(s in profiles() for s in self.styles) else None)
+        self.set_style(style)
         self.reset()
+
+    # ------------------------------------------------------------------ style
+
+    def set_style(self, style: str | None) -> None:
+        """Dance in style NAME, or follow the music ("auto"; None: auto when the bundle has
+        styles), from the next step on; a name the bundle does not know is refused."""
+        request = check_style(style, self.styles)
+        if request == AUTO and self.styles and self.follower is None:
+            pick_style(0.0, None, self.styles)    # the one-line error: no style auto could pick
+        self.style_request = request
+        if not self.styles:
+            self.style = None                     # the name of the style in use (None: no styles)
+        elif self.auto_style:
+            self.style = self.follower.style
+        else:
+            self.style = request or self.styles[0]
+
+    @property
+    def auto_style(self) -> bool:
+        """Whether the style follows the music (auto, or None on a bundle auto can serve)."""
+        return self.follower is not None and self.style_request in (None, AUTO)
+
+    def _style_index(self) -> torch.Tensor | None:
+        """(N,) the current style's index for every dancer; None without styles."""
+        if not self.styles:
+            return None
+        return torch.full((self.n,), self.styles.index(self.style), dtype=torch.int64, device=self.device)
 
     # ------------------------------------------------------------------ state
 
@@ -125,6 +166,8 @@ class DanceSession:
         b = self.bundle
         self.frontend.reset()
         self.clock.reset()
+        if self.follower is not None:
+            self.follower.reset()
         self.music_state = b.music.init_state(1, device=self.device)
         self.pending = np.zeros((0, self.frontend.dim), np.float32)  # frames not yet a whole chunk
         self.tokens = 0                # music tokens produced
@@ -217,7 +260,7 @@ class DanceSession:
         """The GPT's step: this chunk's music token and the previous codes -> the next codes'
         logits (N, K) each (the cache advances)."""
         return self.bundle.gpt.step(self.cache, self._cast(token.expand(self.n, -1)),
-                                    self._cast(self.prev_up), self._cast(self.prev_down))
+                                    self._cast(self.prev_up), self._cast(self.prev_down), self._style_index())
 
     def _gpt_step(self, token: torch.Tensor) -> PoseChunk:
         logits_up, logits_down = self._logits(token)
@@ -251,21 +294,26 @@ class DanceSession:
             self.last_frame = feats[-1]
             self.pending = np.concatenate([self.pending, feats])
         ready = len(self.pending) // CODE_FRAMES
-        tokens = []
+        tokens, heard = [], []
         for _ in range(ready):   # frames leave `pending` only once their token exists
             x = torch.as_tensor(self.pending[:CODE_FRAMES], device=self.device)
             x = ((x - self.feat_mean) / self.feat_std)[None]         # (1, 8, D)
             tokens.append(self.bundle.music.step(self.music_state, x))  # (1, M)
+            # auto style: what the follower says once it has heard this token's frames
+            heard.append(None if self.follower is None else self.follower.note(self.pending[:CODE_FRAMES]))
             self.tokens += 1
             self.pending = self.pending[CODE_FRAMES:]
         # music token c conditions chunk c + 1 - lookahead (chunk 0 is the seed)
-        steps = [(c + 1 - self.lookahead, tok) for c, tok in zip(range(self.tokens - ready, self.tokens), tokens)
+        steps = [(c + 1 - self.lookahead, tok, st)
+                 for c, tok, st in zip(range(self.tokens - ready, self.tokens), tokens, heard)
                  if c + 1 - self.lookahead >= 1]
         if catch_up and len(steps) > 1:
             self.dropped += len(steps) - 1
             steps = steps[-1:]
-        for index, tok in steps:
+        for index, tok, st in steps:
             self.next_chunk = index      # the chunk clock follows the music, even after a failed step
+            if self.auto_style:
+                self.style = st
             out.append(self._gpt_step(self._with_beats(index, tok)))
         self.clock.forget(self.next_chunk * CODE_FRAMES - REACH)
         return out
@@ -296,12 +344,13 @@ def warm_up(bundle: Bundle, dancers: int = 1, beat_guide: int = BEAT_GUIDE) -> N
 
 def generate(bundle: Bundle, song, sr: int | None = None, seed: int = 0, temperature: float = 1.0,
              top_k: int | None = None, dancers: int = 1, block: int = 1 << 15,
-             beat_guide: int = BEAT_GUIDE, foot_lock: bool = True) -> Motion:
+             beat_guide: int = BEAT_GUIDE, foot_lock: bool = True, style: str | None = None) -> Motion:
     """A whole song (path or array at `sr`) -> Motion; the streaming session over the file
-    (read block by block, so memory grows with the dance, not with the audio)."""
+    (read block by block, so memory grows with the dance, not with the audio). `style`: a
+    name the bundle knows, "auto" or None (DanceSession)."""
     from midget.audio.io import AudioStream
     session = DanceSession(bundle, seed=seed, temperature=temperature, top_k=top_k, dancers=dancers,
-                           beat_guide=beat_guide, foot_lock=foot_lock)
+                           beat_guide=beat_guide, foot_lock=foot_lock, style=style)
     chunks: list[PoseChunk] = []
     with contextlib.ExitStack() as stack:
         if isinstance(song, np.ndarray):

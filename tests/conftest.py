@@ -27,10 +27,11 @@ def one_torch_thread():
     torch.set_num_threads(n)
 
 
-def tiny_bundle(lookahead: int = 0, seed: int = 0, beat_dim: int = 0):
+def tiny_bundle(lookahead: int = 0, seed: int = 0, beat_dim: int = 0, styles: tuple[str, ...] = ()):
     """A complete `tiny` model with random weights: enough for every property of the
     generation path that holds for any weights (streaming = offline, timing, I/O).
-    `beat_dim` > 0: a GPT that also reads the beat clock (beatguide.BEAT_INPUTS)."""
+    `beat_dim` > 0: a GPT that also reads the beat clock (beatguide.BEAT_INPUTS);
+    `styles`: a style-conditioned GPT (midget/style.py)."""
     from midget.audio.features import feature_dim
     from midget.bundle import Bundle, build_models
     from midget.config import preset
@@ -38,7 +39,8 @@ def tiny_bundle(lookahead: int = 0, seed: int = 0, beat_dim: int = 0):
     cfg = preset("tiny")
     d = feature_dim(cfg.features)
     cfg = dataclasses.replace(cfg, music=dataclasses.replace(cfg.music, in_dim=d),
-                              gpt=dataclasses.replace(cfg.gpt, lookahead_codes=lookahead, beat_dim=beat_dim))
+                              gpt=dataclasses.replace(cfg.gpt, lookahead_codes=lookahead, beat_dim=beat_dim,
+                                                      styles=tuple(styles)))
     torch.manual_seed(seed)
     vq, music, gpt = build_models(cfg)
     with torch.no_grad():  # one training-mode pass seeds the codebooks from encoder outputs

@@ -16,6 +16,12 @@ audio plays. Step 0 has no previous codes: it takes a seed pair (the paper seeds
 real code pair) or the learned START token (index n_codes of each embedding table).
 `teacher_forcing` builds these inputs and targets from chunk-aligned music and codes.
 
+Style. With `GPTConfig.styles` (names, midget/style.py) the model has one learned
+embedding per style, added to every step's music token m_t: the style index is an input
+of `forward` and `step` (`style`, (B,) per sequence or (B, T) per step), like the music.
+Without styles (the default, and every config saved before the field) there is no such
+embedding and no style input: the model is exactly what it was.
+
 One code stream. With `n_codes_down = 0` (the ablation "w/o upper/lower": one whole-body
 codebook) a step has two tokens [m_t | u_t], u being the whole-body code; there is no lower
 embedding or head, the lower codes are None everywhere, and all that follows holds with
@@ -178,6 +184,8 @@ class CrossCondGPT(nn.Module):
         self.head_up = nn.Linear(C, cfg.n_codes_up, bias=False)
         if self.two_streams:
             self.head_down = nn.Linear(C, cfg.n_codes_down, bias=False)
+        if cfg.styles:  # registered last and drawn by _init_weights: the others initialise as without styles
+            self.style_emb = nn.Embedding.from_pretrained(torch.zeros(len(cfg.styles), C), freeze=False)
         self._init_weights()
         # Per ring slot, the rows of its S tokens, and which rows hold steps while the ring
         # fills (slot s newest: slots 0..s; row W-1, all of them, serves every step after).
@@ -232,8 +240,12 @@ class CrossCondGPT(nn.Module):
                 down_in[:, 0] = self.start_down
         return music_in, up_in, down_in, up[:, 1:], (None if down is None else down[:, 1:])
 
-    def _embed(self, music, up, down) -> torch.Tensor:
-        streams = [self.music_proj(music), self.tok_up(up)]
+    def _embed(self, music, up, down, style=None) -> torch.Tensor:
+        m = self.music_proj(music)                                     # (B, T, C)
+        if style is not None:                                          # (B,) or (B, T) style indices
+            s = self.style_emb(style)                                  # (B, C) or (B, T, C)
+            m = m + (s[:, None] if s.dim() == 2 else s)                # (B, T, C)
+        streams = [m, self.tok_up(up)]
         if self.two_streams:
             streams.append(self.tok_down(down))
         tokens = torch.stack(streams, dim=2)                           # (B, T, S, C)
@@ -245,15 +257,18 @@ class CrossCondGPT(nn.Module):
         down = self.head_down(h[:, :, 1]) if self.two_streams else None
         return self.head_up(h[:, :, 0]), down                          # (B, T, K)
 
-    def forward(self, music: torch.Tensor, up: torch.Tensor, down: torch.Tensor | None):
+    def forward(self, music: torch.Tensor, up: torch.Tensor, down: torch.Tensor | None,
+                style: torch.Tensor | None = None):
         """Teacher-forced logits. music (B, T, M): step t's music token; up, down (B, T): the
-        codes of the previous step (START allowed). Returns (B, T, K_up), (B, T, K_down) for
-        the codes of step t. T may exceed `context`: the banded mask keeps every window W.
+        codes of the previous step (START allowed); style (B,) or (B, T): style indices (a
+        GPT with styles only). Returns (B, T, K_up), (B, T, K_down) for the codes of step t.
+        T may exceed `context`: the banded mask keeps every window W.
         """
         self._check_inputs(music, up, down)
+        self._check_style(style, music.shape[:2])
         B, T, _ = music.shape
         S = self.tokens_per_step
-        x = self.drop(self._embed(music, up, down))                    # (B, S T, C)
+        x = self.drop(self._embed(music, up, down, style))             # (B, S T, C)
         step = torch.arange(S * T, device=x.device) // S               # (S T,) code step of each token
         # token i sees token j iff step(j) <= step(i) and step(i) - step(j) < W (all three streams)
         mask = (step[None, :] <= step[:, None]) & (step[:, None] - step[None, :] < self.cfg.context)
@@ -278,6 +293,22 @@ class CrossCondGPT(nn.Module):
             if codes.numel() and (int(codes.min()) < 0 or int(codes.max()) > k):
                 raise MidgetError(f"gpt input: {name} codes must lie in 0..{k} ({k} = START)")
 
+    def _check_style(self, style: torch.Tensor | None, steps: tuple[int, int]) -> None:
+        """style (B,) or (B, T) indices into `cfg.styles`; None exactly when the GPT has no styles."""
+        names = self.cfg.styles
+        if style is None:
+            if names:
+                raise MidgetError(f"gpt input: this GPT is style-conditioned ({', '.join(names)}): "
+                                  "give a style index per sequence")
+            return
+        if not names:
+            raise MidgetError("gpt input: this GPT has no styles; a style index is refused")
+        if style.dtype not in (torch.int32, torch.int64) or tuple(style.shape) not in (steps[:1], tuple(steps)):
+            raise MidgetError(f"gpt input: style must be integer indices (batch,) or (batch, steps) for "
+                              f"{tuple(steps)}, got {style.dtype} {tuple(style.shape)}")
+        if style.numel() and (int(style.min()) < 0 or int(style.max()) >= len(names)):
+            raise MidgetError(f"gpt input: style indices must lie in 0..{len(names) - 1} ({', '.join(names)})")
+
     # --- generation -------------------------------------------------------------------
 
     @torch.inference_mode()
@@ -290,14 +321,15 @@ class CrossCondGPT(nn.Module):
 
     @torch.inference_mode()
     def step(self, cache: KVCache, music_t: torch.Tensor, up_prev: torch.Tensor,
-             down_prev: torch.Tensor | None):
-        """Append one step (music_t (B, M), up_prev, down_prev (B,)) and return the logits
-        (B, K_up), (B, K_down) of its codes (lower: None with one stream). Runs as in eval
-        mode (no dropout)."""
+             down_prev: torch.Tensor | None, style: torch.Tensor | None = None):
+        """Append one step (music_t (B, M), up_prev, down_prev (B,), style (B,) for a GPT
+        with styles) and return the logits (B, K_up), (B, K_down) of its codes (lower: None
+        with one stream). Runs as in eval mode (no dropout)."""
         W, S = self.cfg.context, self.tokens_per_step
         slot = cache.n % W
+        self._check_style(style, (music_t.shape[0], 1))
         x = self._embed(music_t[:, None], up_prev[:, None],
-                        None if down_prev is None else down_prev[:, None])  # (B, S, C)
+                        None if down_prev is None else down_prev[:, None], style)  # (B, S, C)
         pos = torch.full((1,), float(cache.start + cache.n), dtype=torch.float64, device=x.device)
         cos, sin = (t.to(x) for t in rope_tables(pos, self.head_dim, self.cfg.rope_base))  # (1, hd)
         mask = self.fill_mask[min(cache.n, W - 1)]                     # (1, SW): the ring fills in order
@@ -340,6 +372,8 @@ def _check_config(cfg: GPTConfig) -> None:
         problems.append(f"lookahead_codes must be 0 or 1, got {cfg.lookahead_codes}")
     if cfg.beat_dim < 0:
         problems.append(f"beat_dim must be 0 or more, got {cfg.beat_dim}")
+    if not all(isinstance(n, str) and n for n in cfg.styles) or len(set(cfg.styles)) != len(cfg.styles):
+        problems.append(f"styles must be distinct non-empty names, got {list(cfg.styles)}")
     if cfg.context < 1 or cfg.n_layer_base < 0 or cfg.n_layer_head < 0 \
             or cfg.n_layer_base + cfg.n_layer_head < 1:
         problems.append("context and the layer count must be at least 1")
