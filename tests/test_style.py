@@ -263,3 +263,33 @@ def test_set_style_changes_the_style_from_the_next_step(styled, song):
     assert any(not np.array_equal(x.codes_up, y.codes_up) for x, y in zip(a2, b2))
     switched.set_style("auto")
     assert switched.auto_style and switched.style == "waltz"   # the follower heard it all along
+
+
+# ----------------------------------------------------------------------------- training
+
+def test_train_gpt_with_styles_end_to_end(tmp_path):
+    """synthetic:6x8 (3 songs: house, hiphop, breakbeat), stage 1 and stage 2 for 2 steps with
+    --styles; the bundle records the corpus's styles, and dances in each."""
+    from app.cli import main
+    from midget.bundle import load_bundle
+    from midget.data.paired import load_paired
+    from midget.train.vqvae import train_vqvae
+
+    cache = tmp_path / "cache"
+    train_vqvae("tiny", "synthetic:6x8", tmp_path / "vq", steps=2, cache_dir=cache, progress=False)
+    assert main(["train", "gpt", "--vqvae", str(tmp_path / "vq"), "--data", "synthetic:6x8", "--out",
+                 str(tmp_path / "gpt"), "--steps", "2", "--styles", "--cache", str(cache), "--no-progress"]) == 0
+    b = load_bundle(tmp_path / "gpt" / "bundle")
+    assert b.cfg.gpt.styles == ("breakbeat", "hiphop", "house")
+    meta = json.loads((tmp_path / "gpt" / "bundle" / "bundle.json").read_text())
+    assert meta["config"]["gpt"]["styles"] == ["breakbeat", "hiphop", "house"]
+    root = next(cache.glob("synthetic-6x8s-seed0"))
+    train = load_paired(root, "train", 136, 16, b.cfg.features, styles=b.cfg.gpt.styles)
+    style = train.sample(4, torch.Generator().manual_seed(0), with_style=True)[4]
+    want = [b.cfg.gpt.styles.index(S.style_of(n)) for n in train.motion.names]
+    assert style.tolist() == [want[0]] * 4 and len(set(want)) == 1     # one training song
+    audio, sr = accented_clicks(120, 4, 3.0), 30720
+    dances = {s: generate(b, audio, sr, seed=0, style=s, temperature=0) for s in b.cfg.gpt.styles}
+    assert all(m.joints.shape == (180, 24, 3) and np.isfinite(m.joints).all() for m in dances.values())
+    with pytest.raises(MidgetError, match="unknown style 'waltz'; this bundle knows breakbeat, hiphop, house"):
+        generate(b, audio, sr, style="waltz")

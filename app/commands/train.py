@@ -87,6 +87,9 @@ def _stage2(p: argparse.ArgumentParser) -> None:
                         "the beats fall in its 8 frames, and the beat phase): docs/beat-clock.md")
     p.add_argument("--beat-tracker", choices=("grid", "pll"), default=None,
                    help="the frontend's beat tracker for this model (default: the VQ-VAE run's, grid)")
+    p.add_argument("--styles", action="store_true",
+                   help="learn a style embedding per style of the corpus (each sequence's from the genre "
+                        "code of its name), so generation takes --style NAME|auto: docs/style.md")
 
 
 def _check(args) -> None:
@@ -127,7 +130,7 @@ def run_gpt(args) -> int:
                   batch=args.batch, device=args.device, resume=args.resume, cache_dir=args.cache,
                   seed=args.seed, beat_weight=args.beat_weight, code_noise=args.code_noise,
                   progress=not args.no_progress, compile_model=args.compile,
-                  beat_input=args.beat_input, beat_tracker=args.beat_tracker)
+                  beat_input=args.beat_input, beat_tracker=args.beat_tracker, styles=args.styles)
     ba = f", BA {r['ba']:.3f}" if "ba" in r else ""
     print(f"step {r['step']}: val CE {r.get('ce_up', float('nan')):.3f}/{r.get('ce_down', float('nan')):.3f}{ba}; "
           f"bundle {r['bundle']}")
@@ -155,7 +158,7 @@ def run_all(args) -> int:
                   device=args.device, resume=args.resume and (gpt_dir / "checkpoints").is_dir(),
                   cache_dir=args.cache, seed=args.seed, beat_weight=args.beat_weight,
                   code_noise=args.code_noise, progress=not args.no_progress, compile_model=args.compile,
-                  beat_input=args.beat_input, beat_tracker=args.beat_tracker)
+                  beat_input=args.beat_input, beat_tracker=args.beat_tracker, styles=args.styles)
     ba = f", BA {r['ba']:.3f}" if "ba" in r else ""
     print(f"stage 2: val CE {r.get('ce_up', float('nan')):.3f}/{r.get('ce_down', float('nan')):.3f}{ba}; "
           f"bundle {r['bundle']}")

@@ -10,6 +10,10 @@ corpus is analysed once. The beat target is the distance-to-nearest-beat Gaussia
 ``exp(-d^2 / (2 sigma^2))`` (sigma = 2 frames), from the ground-truth beats of
 ``beats/NAME.json`` when the dataset has them (the synthetic corpus), else from the
 frontend's beat flags (what a live session would hear).
+
+With `styles` (a style-conditioned GPT, midget/style.py) every sequence also carries the
+index of its style (`style_of(name)`) in that tuple; `sample` and `batches` append the
+windows' style indices (B,) when asked (`with_style`).
 """
 
 from __future__ import annotations
@@ -80,8 +84,11 @@ class PairedWindows:
     frame carries its chunk's row, so a window starting on a chunk boundary reads chunk k's
     at frame 8k. Sequences loaded without them have (n, 0)."""
 
-    def __init__(self, raws, feats, beats, names, window: int, stride: int, where: str, beat_in=None):
+    def __init__(self, raws, feats, beats, names, window: int, stride: int, where: str, beat_in=None,
+                 style_ids=None):
         self.motion = W.MotionWindows(raws, names, window, stride, where)
+        self.style_ids = (torch.zeros(len(raws), dtype=torch.int64) if style_ids is None
+                          else torch.as_tensor(style_ids, dtype=torch.int64))    # (sequences,)
         self.feats = [torch.as_tensor(f, dtype=torch.float32) for f in feats]
         self.beats = [torch.as_tensor(b, dtype=torch.float32) for b in beats]
         self.beat_in = ([torch.zeros(len(f), 0) for f in self.feats] if beat_in is None
@@ -102,7 +109,13 @@ class PairedWindows:
         self.feats = [f.to(device) for f in self.feats]
         self.beats = [b.to(device) for b in self.beats]
         self.beat_in = [b.to(device) for b in self.beat_in]
+        self.style_ids = self.style_ids.to(device)
         return self
+
+    def styles_of(self, ks) -> torch.Tensor:
+        """(B,) the style index of each window's sequence."""
+        return self.style_ids[torch.as_tensor([self.motion.index[int(k)][0] for k in ks], dtype=torch.int64,
+                                              device=self.style_ids.device)]
 
     def _get(self, ks) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         raws, feats, beats, beat_in = [], [], [], []
@@ -114,29 +127,41 @@ class PairedWindows:
             beat_in.append(self.beat_in[i][s:s + self.window])
         return torch.stack(raws), torch.stack(feats), torch.stack(beats), torch.stack(beat_in)
 
-    def sample(self, batch: int, generator: torch.Generator, augmentation: bool = True):
-        """Random (raw (B, W, 24, 3), feats (B, W, D), beats (B, W), beat inputs (B, W, E));
-        the motion augmented by mirror/rotation (the music stays: a mirrored dance fits the
-        same song)."""
+    def sample(self, batch: int, generator: torch.Generator, augmentation: bool = True, with_style: bool = False):
+        """Random (raw (B, W, 24, 3), feats (B, W, D), beats (B, W), beat inputs (B, W, E)
+        [, style indices (B,)]); the motion augmented by mirror/rotation (the music stays: a
+        mirrored dance fits the same song)."""
         ks = self.motion.draw(batch, generator)
         raw, feats, beats, beat_in = self._get(ks)
         if augmentation:
             raw = W.augment(raw, generator)
-        return raw, feats, beats, beat_in
+        return (raw, feats, beats, beat_in, self.styles_of(ks)) if with_style else (raw, feats, beats, beat_in)
 
-    def batches(self, batch: int):
+    def batches(self, batch: int, with_style: bool = False):
         for i in range(0, len(self), batch):
-            yield self._get(range(i, min(i + batch, len(self))))
+            ks = range(i, min(i + batch, len(self)))
+            yield (*self._get(ks), self.styles_of(ks)) if with_style else self._get(ks)
 
 
 def load_paired(root, split: str, window: int, stride: int, cfg: FeatureConfig,
-                cache_dir: Path | None = None, beat_lookahead: int | None = None) -> PairedWindows:
+                cache_dir: Path | None = None, beat_lookahead: int | None = None,
+                styles: tuple[str, ...] | None = None) -> PairedWindows:
     """Paired windows of a split; music features cached in cache_dir (default root/features).
-    With `beat_lookahead` (the GPT's lookahead) each frame also gets its chunk's beat inputs."""
+    With `beat_lookahead` (the GPT's lookahead) each frame also gets its chunk's beat inputs;
+    with `styles` each sequence its style's index in them."""
+    from midget.style import style_of
     ds = AISTDataset(root)
     names = ds.names(split)
     if not names:
         raise MidgetError(f"{Path(root) / 'splits' / f'crossmodal_{split}.txt'}: the {split} split is empty")
+    style_ids = None
+    if styles is not None:
+        style_ids = []
+        for name in names:
+            st = style_of(name)
+            if st not in styles:
+                raise MidgetError(f"{name}: style {st!r} is not one of the model's ({', '.join(styles)})")
+            style_ids.append(styles.index(st))
     cache = Path(cache_dir) if cache_dir else Path(root) / "features"
     beat_col = column(cfg, BEAT_FLAG)
     raws, feats, beats, beat_in = [], [], [], []
@@ -154,6 +179,6 @@ def load_paired(root, split: str, window: int, stride: int, cfg: FeatureConfig,
         if beat_lookahead is not None:
             beat_in.append(frame_beat_inputs(f, cfg, beat_lookahead)[:n])
     paired = PairedWindows(raws, feats, beats, names, window, stride, f"{root} ({split} split)",
-                           beat_in if beat_lookahead is not None else None)
+                           beat_in if beat_lookahead is not None else None, style_ids)
     paired.motion.weights = window_probabilities(root, names, [i for i, _ in paired.motion.index])
     return paired

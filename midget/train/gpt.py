@@ -17,6 +17,12 @@ window's last code is a target and the beat-align loss sees the real chunks befo
 and, without a VQ-VAE (`vqvae_run=None`), the GPT regresses pose chunks, trained with the
 reconstruction loss and the beat-align loss on its predicted joints.
 
+Style (`styles=True`, `midget train gpt --styles`): the GPT gets a learned embedding per
+style of the corpus (`GPTConfig.styles`: every style the names of its train, val and test
+splits carry, sorted; `midget.style.style_of`), and every window the one of its sequence, so
+a session can ask for a style (midget/generate.py). A style only val or test have keeps its
+initial embedding.
+
 A run directory holds metrics.jsonl, checkpoints/ (extractor + GPT + feature
 statistics; resumable) and, when training ends, ``bundle/``: the complete model
 (`midget.bundle`), which `load_bundle(RUN_DIR/bundle)` and the CLI's --bundle take.
@@ -72,10 +78,11 @@ class MusicToDance(nn.Module):
         self.register_buffer("feat_std", torch.ones(d))
 
     def forward(self, feats: torch.Tensor, up: torch.Tensor, down: torch.Tensor | None, code_noise: float = 0.0,
-                beat_in: torch.Tensor | None = None):
+                beat_in: torch.Tensor | None = None, style: torch.Tensor | None = None):
         """feats (B, W, D) raw frontend features, codes (B, N) -> logits for chunks 1..N-1
         (without a VQ-VAE: pose chunks (B, N, 360 | 216) -> predicted chunks). A GPT with
-        beat inputs takes them from beat_in (B, W, E), frame 8j holding chunk j's."""
+        beat inputs takes them from beat_in (B, W, E), frame 8j holding chunk j's; a GPT with
+        styles each window's style index from style (B,)."""
         tokens = self.music((feats - self.feat_mean) / self.feat_std)              # (B, N, M)
         music_in, up_in, down_in, up_t, down_t = self.gpt.teacher_forcing(tokens, up, down)
         if self.gpt.cfg.beat_dim:  # target chunk j's beat clock, as the session appends it
@@ -85,7 +92,7 @@ class MusicToDance(nn.Module):
             up_in = corrupt(up_in, code_noise, self.gpt.cfg.n_codes_up)
             if down_in is not None:
                 down_in = corrupt(down_in, code_noise, self.gpt.cfg.n_codes_down)
-        logits_up, logits_down = self.gpt(music_in, up_in, down_in)                # (B, N-1, K)
+        logits_up, logits_down = self.gpt(music_in, up_in, down_in, style)         # (B, N-1, K)
         return logits_up, logits_down, up_t, down_t
 
 
@@ -116,11 +123,12 @@ class Run:
 # ----------------------------------------------------------------------------- build
 
 def stage2_config(vq_cfg: ModelConfig, preset_cfg: ModelConfig, lookahead: int, beat_input: bool = False,
-                  beat_tracker: str | None = None) -> ModelConfig:
+                  beat_tracker: str | None = None, styles: tuple[str, ...] = ()) -> ModelConfig:
     """The preset's extractor/GPT sized to the stage-1 VQ-VAE, the frontend and the
     ablation switches of `vq_cfg` (one code stream: n_codes_down = 0; stacked music
     frames: music_dim = 8 x the feature dimension); `beat_input`: the GPT also takes the beat
-    clock's values (`beatguide.BEAT_INPUTS` per token); `beat_tracker` sets the frontend's."""
+    clock's values (`beatguide.BEAT_INPUTS` per token); `beat_tracker` sets the frontend's;
+    `styles`: the GPT's style names (midget/style.py)."""
     ab = vq_cfg.ablation
     features = vq_cfg.features if beat_tracker is None else dataclasses.replace(vq_cfg.features,
                                                                                 beat_tracker=beat_tracker)
@@ -128,7 +136,8 @@ def stage2_config(vq_cfg: ModelConfig, preset_cfg: ModelConfig, lookahead: int, 
     gpt = dataclasses.replace(preset_cfg.gpt, n_codes_up=vq_cfg.vqvae.n_codes,
                               n_codes_down=vq_cfg.vqvae.n_codes if ab.two_codebooks else 0,
                               music_dim=music.width if ab.extractor else CODE_FRAMES * music.in_dim,
-                              lookahead_codes=lookahead, beat_dim=BEAT_INPUTS if beat_input else 0)
+                              lookahead_codes=lookahead, beat_dim=BEAT_INPUTS if beat_input else 0,
+                              styles=tuple(styles))
     return dataclasses.replace(vq_cfg, features=features, music=music, gpt=gpt, gpt_train=preset_cfg.gpt_train)
 
 
@@ -163,7 +172,8 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
           augment: bool = True, seed: int | None = None, beat_weight: float | None = None,
           code_noise: float | None = None, single_step: bool | None = None,
           ablation: AblationConfig | None = None, preset_name: str | None = None,
-          compile_model: bool = False, beat_input: bool = False, beat_tracker: str | None = None) -> Run:
+          compile_model: bool = False, beat_input: bool = False, beat_tracker: str | None = None,
+          styles: bool = False) -> Run:
     from midget.config import preset
 
     rt = L.setup_runtime(device)
@@ -183,13 +193,16 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
 
     augment = augment and (vqvae_run is None or stage1_augmented(vqvae_run) is not False)
     root = L.resolve_data(data, vq_cfg.preset, cache_dir, seed=tc.seed, rt=rt)
+    if styles:  # one embedding per style of the corpus
+        cfg = dataclasses.replace(cfg, gpt=dataclasses.replace(cfg.gpt, styles=corpus_styles_of(root)))
     feat_cache = out / "features" if not _writable(root) else None
     beat_la = lookahead if cfg.gpt.beat_dim else None
     if rt.is_main:  # analyse the music once; other ranks read the cache
         P.load_paired(root, "val", tc.window, tc.window, cfg.features, feat_cache)
     rt.barrier()
-    train = P.load_paired(root, "train", tc.window, tc.stride, cfg.features, feat_cache, beat_la)
-    val = P.load_paired(root, "val", tc.window, tc.window, cfg.features, feat_cache, beat_la)
+    st = cfg.gpt.styles or None
+    train = P.load_paired(root, "train", tc.window, tc.stride, cfg.features, feat_cache, beat_la, st)
+    val = P.load_paired(root, "val", tc.window, tc.window, cfg.features, feat_cache, beat_la, st)
     settings = {"data": str(root), "vqvae_run": None if vqvae_run is None else str(Path(vqvae_run).resolve()),
                 "augment": augment, "world_size": rt.world_size}
 
@@ -219,6 +232,16 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
     return run
 
 
+def corpus_styles_of(root: Path) -> tuple[str, ...]:
+    """Every style the names of a corpus's crossmodal splits carry, sorted (midget/style.py)."""
+    from midget.data.aistpp import AISTDataset
+    from midget.style import corpus_styles
+    ds = AISTDataset(root)
+    names = [n for split in ("train", "val", "test") if (Path(root) / "splits" / f"crossmodal_{split}.txt").is_file()
+             for n in ds.names(split)]
+    return corpus_styles(names)
+
+
 def stage1_augmented(vqvae_run) -> bool | None:
     """Whether the VQ-VAE run trained on mirrored/rotated motion (the settings of its
     latest checkpoint); None when the run keeps no checkpoint to tell."""
@@ -243,16 +266,17 @@ def _writable(root: Path) -> bool:
 # ----------------------------------------------------------------------------- loss
 
 def batch_loss(run: Run, raw: torch.Tensor, feats: torch.Tensor, beats: torch.Tensor,
-               model: nn.Module | None = None, beat_in: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
+               model: nn.Module | None = None, beat_in: torch.Tensor | None = None,
+               style: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
     """Loss of one batch (raw motion (B, W, 24, 3), feats (B, W, D), beats (B, W), beat
-    inputs (B, W, E) for a GPT that takes them)."""
+    inputs (B, W, E) for a GPT that takes them, style indices (B,) for a GPT with styles)."""
     vq, tc = run.vqvae, run.train_cfg
     if isinstance(vq, ChunkPoses):
-        return regression_loss(run, raw, feats, beats, model, beat_in)
+        return regression_loss(run, raw, feats, beats, model, beat_in, style)
     with torch.no_grad():
         up, down = vq.encode(vq.normalisation.apply(W.raw_to_features(raw)))       # (B, N); down None: one stream
     noise = tc.code_noise if model is None else 0.0  # validation sees clean history
-    logits_up, logits_down, up_t, down_t = (model or run.step_model)(feats, up, down, noise, beat_in)
+    logits_up, logits_down, up_t, down_t = (model or run.step_model)(feats, up, down, noise, beat_in, style)
     last = slice(-1, None) if tc.single_step else slice(None)  # single_step: one target per window
     ce_up = F.cross_entropy(logits_up[:, last].flatten(0, 1).float(), up_t[:, last].flatten())
     total = ce_up
@@ -284,13 +308,14 @@ def teacher_then_last(probs: torch.Tensor, target: torch.Tensor) -> torch.Tensor
 
 
 def regression_loss(run: Run, raw: torch.Tensor, feats: torch.Tensor, beats: torch.Tensor,
-                    model: nn.Module | None = None, beat_in: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
+                    model: nn.Module | None = None, beat_in: torch.Tensor | None = None,
+                    style: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
     """Loss of the "w/o VQ-VAE" ablation: the predicted pose chunks against the real ones
     (the reconstruction loss), plus the beat-align loss on the predicted joints."""
     vq, tc = run.vqvae, run.train_cfg
     x = vq.normalisation.apply(W.raw_to_features(raw))                              # (B, W, 72)
     up, down = vq.encode(x)                                                         # (B, N, 360 | 216)
-    pred_up, pred_down, _, _ = (model or run.step_model)(feats, up, down, 0.0, beat_in)  # (B, N-1, 360 | 216)
+    pred_up, pred_down, _, _ = (model or run.step_model)(feats, up, down, 0.0, beat_in, style)  # (B, N-1, 360 | 216)
     pred, target = vq.decode(pred_up, pred_down), x[:, CODE_FRAMES:]                # (B, 8(N-1), 72)
     span = slice(None)
     if tc.single_step:  # only the last chunk is predicted; the real frames come before it
@@ -307,10 +332,13 @@ def regression_loss(run: Run, raw: torch.Tensor, feats: torch.Tensor, beats: tor
 
 def train_step(run: Run) -> dict:
     per_rank = run.train_cfg.batch // run.rt.world_size
-    raw, feats, beats, beat_in = run.train.sample(per_rank, run.generator, run.settings["augment"])
+    raw, feats, beats, beat_in, style = run.train.sample(per_rank, run.generator, run.settings["augment"],
+                                                         with_style=True)
     dev = run.rt.device
+    style = style.to(dev) if run.cfg.gpt.styles else None
     with run.rt.autocast():
-        loss, parts = batch_loss(run, raw.to(dev), feats.to(dev), beats.to(dev), beat_in=beat_in.to(dev))
+        loss, parts = batch_loss(run, raw.to(dev), feats.to(dev), beats.to(dev), beat_in=beat_in.to(dev),
+                                 style=style)
     run.optimizer.zero_grad(set_to_none=True)
     loss.backward()
     run.optimizer.step()
@@ -336,14 +364,16 @@ def validate(run: Run, songs: int = VAL_SONGS, seconds: float = VAL_SECONDS) -> 
     from midget.audio.features import BEAT_FLAG, column
     from midget.metrics.beats import (beat_align_score, beat_frames_from_flags, clip_to_motion,
                                       load_beats_json, motion_beats)
+    from midget.style import style_of
 
     model = run.model
     was = model.training
     model.eval()
     dev = run.rt.device
     sums, n = {}, 0
-    for raw, feats, beats, beat_in in run.val.batches(16):
-        _, parts = batch_loss(run, raw.to(dev), feats.to(dev), beats.to(dev), model=model, beat_in=beat_in.to(dev))
+    for raw, feats, beats, beat_in, style in run.val.batches(16, with_style=True):
+        _, parts = batch_loss(run, raw.to(dev), feats.to(dev), beats.to(dev), model=model, beat_in=beat_in.to(dev),
+                              style=style.to(dev) if run.cfg.gpt.styles else None)
         for k, v in parts.items():
             sums[k] = sums.get(k, 0.0) + float(v) * len(raw)
         n += len(raw)
@@ -354,7 +384,8 @@ def validate(run: Run, songs: int = VAL_SONGS, seconds: float = VAL_SECONDS) -> 
     for name in ds.names("val")[:songs]:
         seq = ds.load(name, require_music=True)
         audio, sr = load_audio(seq.music_path)
-        motion = generate(bundle, audio[: int(seconds * sr)], sr, seed=0, beat_guide=0)
+        style = style_of(name) if run.cfg.gpt.styles else None   # the song's own style
+        motion = generate(bundle, audio[: int(seconds * sr)], sr, seed=0, beat_guide=0, style=style)
         if seq.beats_path is not None:
             music = load_beats_json(seq.beats_path)
         else:  # what the frontend hears
@@ -433,18 +464,20 @@ def train_gpt(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None =
               augment: bool = True, seed: int | None = None, beat_weight: float | None = None,
               code_noise: float | None = None, progress: bool = True, single_step: bool | None = None,
               ablation: AblationConfig | None = None, preset_name: str | None = None,
-              compile_model: bool = False, beat_input: bool = False, beat_tracker: str | None = None) -> dict:
+              compile_model: bool = False, beat_input: bool = False, beat_tracker: str | None = None,
+              styles: bool = False) -> dict:
     """Train (or resume) stage 2; returns the last validation metrics and the bundle path.
 
     `ablation` sets the model-structure switches (default: those of the VQ-VAE run); with
     ``ablation.vqvae`` False, `vqvae_run` is None and `preset_name` names the preset.
     `single_step` trains on each window's last code only. `beat_input`: the GPT also reads
     the beat clock's prediction for each chunk (`beatguide.chunk_beat_input`);
-    `beat_tracker`: the frontend's beat tracker ("grid" or "pll"; default the VQ-VAE run's).
+    `beat_tracker`: the frontend's beat tracker ("grid" or "pll"; default the VQ-VAE run's);
+    `styles`: a style embedding per corpus style (module docstring).
     """
     run = build(vqvae_run, data, out, lookahead, steps, batch, device, resume, cache_dir, augment,
                 seed, beat_weight, code_noise, single_step, ablation, preset_name, compile_model,
-                beat_input, beat_tracker)
+                beat_input, beat_tracker, styles)
     try:
         metrics = loop(run, progress)
         bundle = export(run, metrics)
