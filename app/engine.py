@@ -201,10 +201,10 @@ class Engine:
     def __init__(self, bundle: Bundle, source, dancers: int = 1, seed: int = 0,
                  temperature: float = 1.0, top_k: int | None = None, beat_guide: int = BEAT_GUIDE,
                  display_delay_s: float | None = None, max_backlog_s: float = 0.25,
-                 on_chunk=None, foot_lock: bool = True):
+                 on_chunk=None, foot_lock: bool = True, style: str | None = None):
         self.bundle, self.source = bundle, source
         self.session = DanceSession(bundle, seed=seed, temperature=temperature, top_k=top_k,
-                                    dancers=dancers, beat_guide=beat_guide, foot_lock=foot_lock)
+                                    dancers=dancers, beat_guide=beat_guide, foot_lock=foot_lock, style=style)
         self.rigged = bundle.cfg.vqvae.pose == "rotations"   # chunks bring their local rotations
         self.timeline = Timeline(dancers, rotations=self.rigged)
         # the session starts at the ring's read position: an engine built mid-stream
@@ -419,6 +419,11 @@ class Engine:
     def new_seed(self) -> None:
         with self._lock:
             self.session.new_dance(self.session.seed + 1)
+
+    def set_style(self, style: str | None) -> None:
+        """Dance in style NAME or "auto" from the next step on (DanceSession.set_style)."""
+        with self._lock:
+            self.session.set_style(style)
 
     def set_temperature(self, t: float) -> None:
         self.session.temperature = max(0.0, float(t))

@@ -28,6 +28,7 @@ HELP_LINES = (
     ("+ / -", "temperature up / down"),
     ("] / [", "add / remove a dancer"),
     ("b", "next model"),
+    ("y", "next dance style (auto, then each)"),
     ("c", "next camera"),
     ("f", "fullscreen"),
     ("h", "show / hide this help"),
@@ -61,6 +62,8 @@ class HudState:
     fps: float | None = None         # frames drawn a second
     dancers: int = 1
     temperature: float | None = None
+    style: str | None = None         # the dance style in use (None: the model has no styles)
+    style_auto: bool = False         # picked from the music (--style auto)
     recording: bool = False
     paused: bool = False
     message: str = ""
@@ -91,6 +94,8 @@ def status_line(state: HudState) -> str:
     parts.append(f"dancers {state.dancers}")
     if state.temperature is not None:
         parts.append(f"temp {state.temperature:.2f}")
+    if state.style is not None:
+        parts.append(f"style {state.style}{' (auto)' if state.style_auto else ''}")
     for label, n in (("xruns", state.xruns), ("skipped", state.skipped), ("late", state.late),
                      ("resets", state.resets)):
         if n:

@@ -39,6 +39,7 @@ class LiveOptions:
     top_k: int | None = None
     beat_guide: int = BEAT_GUIDE
     foot_lock: bool = True          # planted feet pinned in what is shown, sent and recorded
+    dance_style: str | None = None  # a style name of the model, "auto" or None (midget/style.py); `y` cycles
     dancers: int = 1
     playback: bool = True
     blocksize: int = 256
@@ -91,11 +92,13 @@ class LiveApp:
         self.opts = opts
         self.device = resolve_device(opts.device)
         self.bundle = self._load(opts.bundle, opts.dancers)
+        from midget.style import check_style
+        self.dance_style = check_style(opts.dance_style, tuple(self.bundle.cfg.gpt.styles))
         self.source = source or open_live_source(opts.input, playback=opts.playback,
                                                  blocksize=opts.blocksize, latency=opts.latency)
         self.engine = Engine(self.bundle, self.source, dancers=opts.dancers, seed=opts.seed,
                              temperature=opts.temperature, top_k=opts.top_k, beat_guide=opts.beat_guide,
-                             foot_lock=opts.foot_lock)
+                             foot_lock=opts.foot_lock, style=self.dance_style)
         self.senders = []
         if opts.vmc:
             from app.vmc import VMCSender
@@ -140,12 +143,27 @@ class LiveApp:
             with self._new_recording_around():  # a session has one number of dancers
                 eng.set_dancers(n)
             self.say(f"{eng.session.n} dancers")
+        elif action == "next_style":
+            self.next_style()
         elif action == "next_bundle":
             names = available()
             if len(names) > 1:
                 current = self.bundle.name
                 nxt = names[(names.index(current) + 1) % len(names)] if current in names else names[0]
                 self.switch_bundle(nxt)
+
+    def next_style(self) -> None:
+        """`y`: the next of auto, then each style of the model, from the next step on."""
+        styles = tuple(self.bundle.cfg.gpt.styles)
+        if not styles:
+            self.say(f"model {self.bundle.name} has no styles (trained without --styles)")
+            return
+        from midget.style import AUTO
+        order = [AUTO, *styles]
+        current = self.dance_style if self.dance_style in order else AUTO
+        self.dance_style = order[(order.index(current) + 1) % len(order)]
+        self.engine.set_style(self.dance_style)
+        self.say(f"style {self.dance_style}")
 
     def _load(self, name: str, dancers: int):
         bundle = load_bundle(name, device=self.device, precision=self.opts.precision)
@@ -180,14 +198,20 @@ class LiveApp:
         if job.error is not None:
             self.say(f"model {job.name} not loaded: {job.error}", 6.0)
             return False
+        styles = tuple(job.result.cfg.gpt.styles)
+        note = ""
+        if self.dance_style not in (None, "auto") and self.dance_style not in styles:
+            note = f" (it has no style {self.dance_style}: auto)" if styles else ""
+            self.dance_style = None            # the new model's default: auto, or no style
         with self._new_recording_around():  # a session has one model and one audio clock
             self.engine.stop()
             self.bundle = job.result
             self.engine = Engine(self.bundle, self.source, dancers=self.engine.session.n, seed=self.opts.seed,
                                  temperature=self.engine.session.temperature, top_k=self.opts.top_k,
-                                 beat_guide=self.opts.beat_guide, foot_lock=self.opts.foot_lock)
+                                 beat_guide=self.opts.beat_guide, foot_lock=self.opts.foot_lock,
+                                 style=self.dance_style)
             self.engine.start()
-        self.say(f"model {job.name}")
+        self.say(f"model {job.name}{note}")
         return True
 
     # ------------------------------------------------------------------ recording
@@ -237,7 +261,9 @@ class LiveApp:
             msg = msg or f"generation behind: {s.dropped} chunks skipped"
         if s.errors or s.bad_chunks:
             msg = msg or f"generation fault, dancer reset ({s.last_error})"
+        sess = self.engine.session
         return HudState(bpm=s.bpm or None, beat_flash=beat_flash(s.beat_phase),
+                        style=sess.style, style_auto=sess.auto_style,
                         latency_ms=s.latency_ms_p99 or None, load=s.load or None,
                         dancers=self.engine.session.n, temperature=self.engine.session.temperature,
                         recording=recording, paused=self.engine.paused, message=msg, fps=self.fps(),

@@ -3,8 +3,9 @@
 A session directory holds append-only streams that survive the process being killed
 at any moment, plus the outputs built from them when the recording stops:
 
-- ``manifest.json``: bundle, seed, settings, input, start time (written at the start;
-  updated with the outputs when they are built).
+- ``manifest.json``: bundle, seed, settings, input, start time, the dance style (``style``:
+  its name, "auto" or null for a model without styles; written at the start; updated with the
+  outputs when they are built, and ``style_changes``: the chunk where each style began).
 - ``audio.wav``: the input audio, mono float32 at the source's rate. Samples are
   appended raw behind a WAV header whose sizes are patched when the session is
   finalised or recovered (the header written at the start claims zero samples).
@@ -268,6 +269,7 @@ class Recorder:
         self.outputs: dict = {}
         self.skipped = 0          # chunks for another number of dancers than the recording's
         self.note = ""            # why the recording ended early, for the manifest
+        self.style_changes: list[dict] = []   # {"chunk", "style"} where each style began (manifest)
         self._queue: queue.Queue = queue.Queue(maxsize=QUEUE_ITEMS)
         self._accepting = False
         self._first = True
@@ -284,6 +286,7 @@ class Recorder:
                 "bundle": eng.bundle.name, "seed": sess.seed, "temperature": sess.temperature,
                 "top_k": sess.top_k, "beat_guide": sess.beat_guide, "dancers": sess.n,
                 "lookahead_codes": sess.lookahead,
+                "style": "auto" if sess.auto_style else sess.style, "styles": list(sess.styles),
                 "samplerate": int(eng.source.samplerate), "fps": FPS, "settings": self.settings}
 
     def start(self) -> "Recorder":
@@ -334,6 +337,9 @@ class Recorder:
                 dancers = chunks[0].joints.shape[0] if chunks else sess.n
                 head = Layout(dancers=dancers, samplerate=int(self.engine.source.samplerate),
                               start_sample=int(start), rotations=self.engine.rigged)
+            for c in chunks:      # the dance style of each chunk: where it changes, for the manifest
+                if c.style is not None and (not self.style_changes or self.style_changes[-1]["style"] != c.style):
+                    self.style_changes.append({"chunk": int(c.index), "style": c.style})
             item = (head, np.asarray(samples, np.float32),
                     [(c.index, c.joints, c.codes_up, c.codes_down, c.rotations) for c in chunks])
             try:
@@ -375,6 +381,8 @@ class Recorder:
             return
         try:
             self.outputs = build_outputs(self.dir, video=self.video, size=self.video_size, note=self.note)
+            if self.style_changes:
+                _set_manifest(self.dir, style_changes=self.style_changes)
         except MidgetError as exc:
             self._fail(f"recording kept as streams only: {exc}")
             return
@@ -532,6 +540,16 @@ def build_outputs(directory, video: bool = False, size=(1280, 720), progress: bo
               "audio_seconds": s.audio_samples / lay.samplerate, "outputs": paths}
     _update_manifest(d, result)
     return result
+
+
+def _set_manifest(d: Path, **fields) -> None:
+    """Add top-level fields to a finished session's manifest."""
+    try:
+        manifest = json.loads((d / MANIFEST).read_text())
+        manifest.update(fields)
+        _write_json(d / MANIFEST, json.dumps(manifest, indent=2) + "\n")
+    except (OSError, ValueError) as exc:
+        raise MidgetError(f"{d / MANIFEST}: cannot update ({exc})") from None
 
 
 def _update_manifest(d: Path, result: dict) -> None:

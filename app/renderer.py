@@ -707,7 +707,7 @@ def _release_egl_thread() -> None:
 KEY_ACTIONS = {
     " ": "pause", "r": "record", "n": "new_seed", "+": "temp_up", "=": "temp_up",
     "-": "temp_down", "_": "temp_down", "c": "camera", "f": "fullscreen", "h": "help",
-    "q": "quit", "]": "add_dancer", "[": "remove_dancer", "b": "next_bundle",
+    "q": "quit", "]": "add_dancer", "[": "remove_dancer", "b": "next_bundle", "y": "next_style",
 }
 
 
@@ -766,7 +766,7 @@ class Window:
     orbit drag, zoom wheel, quit) and passes every key action to `on_key(action)`
     too, so the application can pause, record, reseed or change the temperature.
     Actions: "pause", "record", "new_seed", "temp_up", "temp_down", "add_dancer",
-    "remove_dancer", "next_bundle", "camera", "fullscreen", "help", "quit". `samples` > 0 asks for multisample antialiasing:
+    "remove_dancer", "next_bundle", "next_style", "camera", "fullscreen", "help", "quit". `samples` > 0 asks for multisample antialiasing:
     cheap on a GPU, several times slower on Mesa's CPU rasteriser.
 
     Pacing: `frame` returns at the next frame's deadline, 1 / rate apart, where the rate

@@ -79,6 +79,7 @@ class PoseChunk:
     rotations: np.ndarray | None = None  # (N, 8, 24, 3, 3) float32 local rotations of the joints'
                                          # pose (SMPL skeleton, root = joints[..., 0, :]); None: a
                                          # "joints" model, whose joints have no rotations
+    style: str | None = None   # the style it was generated in (None: a bundle without styles)
 
     @property
     def start_frame(self) -> int:
@@ -231,7 +232,7 @@ class DanceSession:
         self.last_pose = joints[:, -1]        # the model's own motion: the guidance scores from it
         if self.footlock is not None:         # what leaves the session: planted feet pinned
             joints, rot = self.footlock(joints, rot)
-        chunk = PoseChunk(self.next_chunk, joints, self._codes(up), self._codes(down), rot)
+        chunk = PoseChunk(self.next_chunk, joints, self._codes(up), self._codes(down), rot, self.style)
         self.prev_up, self.prev_down = up, down
         self.next_chunk += 1
         return chunk

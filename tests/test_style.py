@@ -293,3 +293,84 @@ def test_train_gpt_with_styles_end_to_end(tmp_path):
     assert all(m.joints.shape == (180, 24, 3) and np.isfinite(m.joints).all() for m in dances.values())
     with pytest.raises(MidgetError, match="unknown style 'waltz'; this bundle knows breakbeat, hiphop, house"):
         generate(b, audio, sr, style="waltz")
+
+
+# ----------------------------------------------------------------------------- CLI and live
+
+@pytest.fixture(scope="module")
+def styled_dir(styled, tmp_path_factory):
+    from midget.bundle import save_bundle
+    d = tmp_path_factory.mktemp("styled")
+    save_bundle(tiny_bundle(), d / "plain")
+    return save_bundle(styled, d / "styled")
+
+
+def test_generate_command_takes_a_style_and_refuses_unknown_ones(styled, styled_dir, song, tmp_path, capsys):
+    import soundfile as sf
+
+    from app.cli import main
+    audio, sr = song
+    sf.write(tmp_path / "song.wav", audio, sr, subtype="FLOAT")
+    out = tmp_path / "d.npz"
+    assert main(["generate", str(tmp_path / "song.wav"), "-o", str(out), "--bundle", str(styled_dir),
+                 "--style", "hiphop", "--seed", "5"]) == 0
+    with np.load(out) as z:
+        np.testing.assert_array_equal(z["codes_up"], generate(styled, audio, sr, seed=5, style="hiphop").codes_up)
+    capsys.readouterr()
+    for bundle, style, msg in ((styled_dir, "tango", "unknown style 'tango'; this bundle knows house, waltz, hiphop"),
+                               (styled_dir.parent / "plain", "house", "--style house: this bundle has no styles")):
+        assert main(["render", str(tmp_path / "song.wav"), "-o", str(tmp_path / "v.mp4"), "--bundle", str(bundle),
+                     "--style", style]) == 2
+        err = capsys.readouterr().err.strip()
+        assert msg in err and "\n" not in err
+
+
+def test_hud_shows_the_style():
+    from app.hud import HELP_LINES, HudState, status_line
+    assert "style waltz (auto)" in status_line(HudState(style="waltz", style_auto=True))
+    assert "style house   " in status_line(HudState(style="house")) + "   "
+    assert "style" not in status_line(HudState())
+    assert ("y", "next dance style (auto, then each)") in HELP_LINES
+
+
+def test_live_y_key_cycles_the_styles_and_the_recording_notes_them(styled_dir, song, tmp_path):
+    import soundfile as sf
+
+    from app.live import LiveApp, LiveOptions
+    from app.renderer import KEY_ACTIONS
+    assert KEY_ACTIONS["y"] == "next_style"
+    audio, sr = song
+    sf.write(tmp_path / "song.wav", audio, sr, subtype="FLOAT")
+    opts = LiveOptions(input=str(tmp_path / "song.wav"), bundle=str(styled_dir), playback=False,
+                       dance_style="waltz", record=str(tmp_path / "rec"))
+    app = LiveApp(opts)
+    assert app.hud().style == "waltz" and not app.hud().style_auto
+    app.start_recording()
+    app.engine.run_virtual(until_s=2.0)
+    app.on_key("next_style")                     # waltz -> hiphop
+    assert (app.dance_style, app.hud().message, app.hud().style) == ("hiphop", "style hiphop", "hiphop")
+    app.engine.run_virtual(until_s=3.0)
+    app.on_key("next_style")                     # -> auto: the follower has heard 3 s (less than 4)
+    assert app.dance_style == "auto" and app.hud().style_auto and app.hud().style == "house"
+    app.engine.run_virtual()
+    assert app.hud().style == "waltz"            # the 3/4 clicks, once 4 s are heard
+    for want in ("house", "waltz", "hiphop", "auto"):
+        app.on_key("next_style")
+        assert app.dance_style == want
+    app.stop_recording()
+    rec = app._recorders[0]
+    assert rec.wait(30) and not rec.error
+    manifest = json.loads((rec.dir / "manifest.json").read_text())
+    assert manifest["style"] == "waltz" and manifest["styles"] == list(STYLES)
+    changes = manifest["style_changes"]
+    assert [c["style"] for c in changes] == ["waltz", "hiphop", "house", "waltz"]
+    # the first chunk, the first after 2 s and after 3 s of audio (lookahead 0: chunk t is made
+    # once chunk t - 1 is heard), and the first auto could name from 4 s (240 frames) of music
+    assert [c["chunk"] for c in changes] == [0, 16, 23, 30]
+    with pytest.raises(MidgetError, match="unknown style 'salsa'"):
+        LiveApp(LiveOptions(input=str(tmp_path / "song.wav"), bundle=str(styled_dir), playback=False,
+                            dance_style="salsa"))
+    plain = LiveApp(LiveOptions(input=str(tmp_path / "song.wav"), bundle=str(styled_dir.parent / "plain"),
+                                playback=False))
+    plain.on_key("next_style")
+    assert "has no styles" in plain.hud().message and plain.hud().style is None

@@ -31,6 +31,10 @@ def add_generation_args(p) -> None:
     p.add_argument("--top-k", type=int, default=None, help="sample only among the k most likely codes")
     p.add_argument("--dancers", type=int, default=1, help="number of dancers (one batched model call)")
     add_beat_guide_arg(p)
+    p.add_argument("--style", default=None, metavar="NAME|auto",
+                   help="dance style, for a model trained with --styles: one of its style names, or auto "
+                        "(the default there): picked from the music's tempo and meter as it plays "
+                        "(docs/style.md); a model without styles refuses a name")
     p.add_argument("--threads", type=int, default=1,
                    help="CPU threads for the model (default 1: a generation step is small, and the "
                         "other cores stay free for audio, drawing and encoding)")
@@ -50,6 +54,8 @@ def check_generation_args(args) -> None:
     if args.top_k is not None and args.top_k < 1:
         raise MidgetError(f"--top-k must be at least 1, got {args.top_k}")
     check_beat_guide(args)
+    if args.style is not None and not args.style.strip():
+        raise MidgetError("--style: expected a style name or auto, got an empty string")
     if not 1 <= args.dancers <= 64:
         raise MidgetError(f"--dancers must be 1 to 64, got {args.dancers}")
     if args.threads < 1:
@@ -59,6 +65,12 @@ def check_generation_args(args) -> None:
     from midget.device import resolve_device
     torch.set_num_threads(args.threads)
     args.device = resolve_device(args.device)
+
+
+def check_style_arg(args, bundle) -> None:
+    """--style against the loaded bundle: a name it does not know is refused, with the names it knows."""
+    from midget.style import check_style
+    check_style(args.style, tuple(bundle.cfg.gpt.styles))
 
 
 def register(sub) -> None:
@@ -84,9 +96,10 @@ def run(args) -> int:
     if not out.parent.is_dir():
         raise MidgetError(f"{out.parent}: output directory does not exist")
     bundle = load_bundle(args.bundle, device=args.device, precision=args.precision)
+    check_style_arg(args, bundle)
     motion = generate(bundle, args.song, seed=args.seed, temperature=args.temperature,
                       top_k=args.top_k, dancers=args.dancers, beat_guide=args.beat_guide,
-                      foot_lock=args.foot_lock)
+                      foot_lock=args.foot_lock, style=args.style)
     if args.dancers == 1 or out.suffix.lower() == ".npz":
         paths = [save_motion(out, motion)]
     else:

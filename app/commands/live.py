@@ -95,6 +95,7 @@ def run(args) -> int:
 
     opts = LiveOptions(input=args.input, bundle=args.bundle, seed=args.seed, temperature=args.temperature,
                        top_k=args.top_k, beat_guide=args.beat_guide, foot_lock=args.foot_lock,
+                       dance_style=args.style,
                        dancers=args.dancers, playback=not args.no_playback,
                        blocksize=args.blocksize, latency=latency, fullscreen=args.fullscreen,
                        width=w, height=h, vmc=args.vmc, osc=args.osc, style=style_from_args(args),

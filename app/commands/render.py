@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from app.commands.generate import add_generation_args, check_generation_args
+from app.commands.generate import add_generation_args, check_generation_args, check_style_arg
 from app.commands.live import parse_size
 from midget.errors import MidgetError
 
@@ -56,10 +56,11 @@ def run(args) -> int:
         raise MidgetError(f"--fps must be in (0, 240], got {args.fps}")
     bvh, npz = _check_extra(args.bvh, ".bvh"), _check_extra(args.npz, ".npz")
     bundle = load_bundle(args.bundle, device=args.device, precision=args.precision)
+    check_style_arg(args, bundle)
     t0 = time.perf_counter()
     motion = generate(bundle, args.song, seed=args.seed, temperature=args.temperature,
                       top_k=args.top_k, dancers=args.dancers, beat_guide=args.beat_guide,
-                      foot_lock=args.foot_lock)
+                      foot_lock=args.foot_lock, style=args.style)
     gen_s = time.perf_counter() - t0
     per_dancer = motion.joints if args.dancers > 1 else motion.joints[None]     # (N, T, 24, 3)
     if npz is not None:
