@@ -159,7 +159,7 @@ class LiveApp:
             self.say(f"model {self.bundle.name} has no styles (trained without --styles)")
             return
         from midget.style import AUTO
-        order = [AUTO, *styles]
+        order = [AUTO, *styles] if self.engine.session.follower is not None else list(styles)  # auto needs a profile
         current = self.dance_style if self.dance_style in order else AUTO
         self.dance_style = order[(order.index(current) + 1) % len(order)]
         self.engine.set_style(self.dance_style)
