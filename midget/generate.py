@@ -169,6 +169,8 @@ class DanceSession:
         self.clock.reset()
         if self.follower is not None:
             self.follower.reset()
+            if self.auto_style:
+                self.style = self.follower.style
         self.music_state = b.music.init_state(1, device=self.device)
         self.pending = np.zeros((0, self.frontend.dim), np.float32)  # frames not yet a whole chunk
         self.tokens = 0                # music tokens produced
