@@ -374,3 +374,14 @@ def test_live_y_key_cycles_the_styles_and_the_recording_notes_them(styled_dir, s
                                 playback=False))
     plain.on_key("next_style")
     assert "has no styles" in plain.hud().message and plain.hud().style is None
+
+
+def test_the_shipped_model_has_no_styles_and_refuses_a_name():
+    from midget.bundle import available, load_bundle
+    if "default" not in available():
+        pytest.skip("no shipped default model in midget/weights")
+    b = load_bundle("default", verify=False)
+    assert b.cfg.gpt.styles == () and not hasattr(b.gpt, "style_emb")
+    with pytest.raises(MidgetError, match="--style waltz: this bundle has no styles"):
+        DanceSession(b, style="waltz")
+    assert DanceSession(b, style="auto").style is None
