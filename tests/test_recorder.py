@@ -89,6 +89,19 @@ def midget_cmd(*args) -> list[str]:
 
 # ----------------------------------------------------------------------------- pure parts
 
+def tear_and_recover(d, before: dict, junk) -> None:
+    """Append torn records (a crash mid-write) to the given streams, drop session.npz, recover:
+    the rebuilt npz equals `before`."""
+    for name, n in junk:
+        with open(d / name, "ab") as f:
+            f.write(b"\x7f" * n)
+    (d / NPZ).unlink()
+    assert main(["recover", str(d)]) == 0
+    after = np.load(d / NPZ)
+    for k, v in before.items():
+        assert np.array_equal(after[k], v), k
+
+
 def test_wav_stream_is_cut_to_whole_samples_and_its_header_patched(tmp_path):
     path = tmp_path / "a.wav"
     x = np.random.default_rng(0).standard_normal(1001).astype(np.float32)
@@ -161,14 +174,7 @@ def test_recovery_of_a_rigged_session_keeps_its_rotations(rig, tmp_path):
     record_virtual(rig, song(2.0), d)
     before = dict(np.load(d / NPZ))
     assert before["rotations"].shape == before["joints"].shape[:-1] + (3, 3)
-    for name, junk in ((POSES, 1000), (ROTATIONS, 3000), (CODES, 5), (AUDIO, 3)):  # torn writes of a crash
-        with open(d / name, "ab") as f:
-            f.write(b"\x7f" * junk)
-    (d / NPZ).unlink()
-    assert main(["recover", str(d)]) == 0
-    after = np.load(d / NPZ)
-    for k, v in before.items():
-        assert np.array_equal(after[k], v), k
+    tear_and_recover(d, before, ((POSES, 1000), (ROTATIONS, 3000), (CODES, 5), (AUDIO, 3)))
     record = 8 * 24 * 9 * 4                                              # one chunk of one dancer's rotations
     size = (d / ROTATIONS).stat().st_size
     with open(d / ROTATIONS, "r+b") as f:      # the last chunk's rotations and part of the one before: lost
@@ -205,14 +211,7 @@ def test_recovery_cuts_torn_records_and_rebuilds_the_same_outputs(bundle, tmp_pa
     d = tmp_path / "s"
     record_virtual(bundle, song(2.0), d)
     before = dict(np.load(d / NPZ))
-    for name, junk in ((POSES, 1000), (CODES, 5), (AUDIO, 3)):  # torn writes of a crash
-        with open(d / name, "ab") as f:
-            f.write(b"\x7f" * junk)
-    (d / NPZ).unlink()
-    assert main(["recover", str(d)]) == 0
-    after = np.load(d / NPZ)
-    for k, v in before.items():
-        assert np.array_equal(after[k], v), k
+    tear_and_recover(d, before, ((POSES, 1000), (CODES, 5), (AUDIO, 3)))
 
 
 def test_recover_refuses_what_is_not_a_finished_session(tmp_path, bundle):
