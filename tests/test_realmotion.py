@@ -315,6 +315,22 @@ def test_mixed_corpus_loads_and_samples_by_weight(synthetic_small, mini_corpus, 
     assert load_split(real, "train", 64, 16).weights is None           # a plain corpus samples uniformly
 
 
+def test_a_corpus_and_a_mix_say_where_their_data_came_from(synthetic_small, mini_corpus, tmp_path):
+    """What `train gpt` stores in a bundle's info["sources"]: the manifest's source and
+    licence (citation) lines, and for a mix each source with its weight."""
+    from midget.data.provenance import provenance
+
+    real = mini_corpus[0]
+    manifest = json.loads((real / "manifest.json").read_text())
+    (only,) = provenance(real)
+    assert only["source"] == R.SOURCE and only["licence"] == R.LICENCE == manifest["licence"]
+    mixed = provenance(resolve_data(f"mix:{synthetic_small}=1,aistpp:{real}=3", "tiny", tmp_path))
+    assert [e["weight"] for e in mixed] == [0.25, 0.75]
+    assert mixed[0] == {"name": synthetic_small.name, "generator": "midget.data.synthetic", "weight": 0.25}
+    assert mixed[1] == {**only, "weight": 0.75}
+    assert provenance(tmp_path / "no-such-corpus") == [{"name": "no-such-corpus"}]
+
+
 def test_paired_windows_of_a_mix_sample_by_weight(synthetic_small, mini_corpus, tmp_path):
     real = mini_corpus[0]
     root = resolve_data(f"mix:{synthetic_small}=0.25,{real}=0.75", "tiny", tmp_path)

@@ -283,6 +283,7 @@ def test_train_gpt_with_styles_end_to_end(tmp_path):
     assert b.cfg.gpt.styles == ("breakbeat", "hiphop", "house")
     meta = json.loads((tmp_path / "gpt" / "bundle" / "bundle.json").read_text())
     assert meta["config"]["gpt"]["styles"] == ["breakbeat", "hiphop", "house"]
+    assert meta["info"]["sources"] == [{"name": "synthetic-6x8s-seed0", "generator": "midget.data.synthetic"}]
     root = next(cache.glob("synthetic-6x8s-seed0"))
     train = load_paired(root, "train", 136, 16, b.cfg.features, styles=b.cfg.gpt.styles)
     style = train.sample(4, torch.Generator().manual_seed(0), with_style=True)[4]

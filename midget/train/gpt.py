@@ -57,6 +57,7 @@ from midget.bundle import Bundle, build_gpt, build_music, save_bundle
 from midget.config import CODE_FRAMES, AblationConfig, ModelConfig, TrainConfig
 from midget.data import paired as P
 from midget.data import windows as W
+from midget.data.provenance import provenance
 from midget.errors import MidgetError
 from midget.models.pose_regressor import ChunkPoses
 from midget.train import loop as L
@@ -350,7 +351,8 @@ def train_step(run: Run) -> dict:
 def as_bundle(run: Run) -> Bundle:
     m = run.model
     stats = {"feat_mean": m.feat_mean.detach().clone(), "feat_std": m.feat_std.detach().clone()}
-    info = {"data": run.settings["data"], "seed": run.train_cfg.seed, "steps": run.step}
+    info = {"data": run.settings["data"], "sources": provenance(run.settings["data"]),
+            "seed": run.train_cfg.seed, "steps": run.step}
     return Bundle(run.cfg, run.vqvae, m.music, m.gpt, stats, info)
 
 
