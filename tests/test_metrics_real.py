@@ -84,7 +84,8 @@ def test_jitter_set_gets_a_constant_feature_note_not_an_fid(slices, static_and_j
     static, jitter = static_and_jitter
     report = evaluate([jitter, jitter + 0.001, static], slices)
     row = report.rows["Generated"]
-    assert row.fid_g is None
-    assert any("FID_g n/a" in n and "4, 5" in n for n in row.notes)
+    assert row.fid_g is None and row.div_g is None                  # not ~1e10
+    assert any("FID_g and Div_g n/a" in n and "4, 5" in n for n in row.notes)
     assert np.isfinite(row.extra["fid_g_without_constant"])
+    assert 0 < row.extra["div_g_without_constant"] < 1e3
     assert row.fid_k is not None and row.fid_k > 0

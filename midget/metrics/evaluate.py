@@ -143,12 +143,19 @@ def _fid_or_note(real: np.ndarray, gen: np.ndarray, kind: str, scores: Scores) -
     if bad:
         keep = np.setdiff1d(np.arange(real.shape[1]), bad)
         scores.notes.append(
-            f"{label} n/a: feature(s) {', '.join(map(str, bad))} are constant over the reference "
-            f"set but vary here, so their normalised values are ~1e10; "
-            f"{label} over the other {len(keep)} features is in extra")
+            f"{label} and Div_{kind} n/a: feature(s) {', '.join(map(str, bad))} are constant over the "
+            f"reference set but vary here, so their normalised values are ~1e10; both over the "
+            f"other {len(keep)} features are in extra")
         scores.extra[f"fid_{kind}_without_constant"] = fd.fid(gen_n[:, keep], real_n[:, keep])
+        scores.extra[f"div_{kind}_without_constant"] = fd.diversity(gen_n[:, keep])
         return None
     return fd.fid(gen_n, real_n)
+
+
+def _div_or_none(real: np.ndarray, gen: np.ndarray) -> float | None:
+    """Div of gen in the real set's normalisation; None where a feature constant over the
+    real set varies in gen (its ~1e10 values would be the whole distance: `_fid_or_note`)."""
+    return None if fd.constant_features(real, gen) else fd.diversity(fd.normalize(real, gen)[1])
 
 
 def add_physical(s: Scores, physical: list) -> None:
@@ -170,8 +177,8 @@ def score_set(feats_k: np.ndarray, feats_g: np.ndarray, real_k: np.ndarray,
     s.fid_k = _fid_or_note(real_k, feats_k, "k", s)
     s.fid_g = _fid_or_note(real_g, feats_g, "g", s)
     if len(feats_k) >= 2:
-        s.div_k = fd.diversity(fd.normalize(real_k, feats_k)[1])
-        s.div_g = fd.diversity(fd.normalize(real_g, feats_g)[1])
+        s.div_k = _div_or_none(real_k, feats_k)
+        s.div_g = _div_or_none(real_g, feats_g)
     else:
         s.notes.append("Div n/a: needs at least 2 sequences")
     ba_ok = [v for v in ba if v is not None and math.isfinite(v)]
