@@ -8,7 +8,8 @@ motion-quality and beat scores, the physical checks, and per style (the style fr
 sequence's name, `midget.style.style_of`) the per-sequence means of BA and the physical
 checks. FID and Div per style are not printed: a style has 1-3 test dances. An FID or Div
 that is n/a because a feature is constant over the reference set is given over the other
-features and marked with ¹ (`extra.*_without_constant`).
+features and marked with ¹ (`extra.*_without_constant`; reports written before eval gave
+Div that way have only the FID's, and their Div is n/a).
 """
 
 from __future__ import annotations
@@ -34,9 +35,11 @@ def pick(spec: str):
 
 
 def score(r: dict, key: str, fmt: str = "{:.2f}") -> str:
-    if r.get(key) is not None:
+    extra = r.get("extra", {})
+    constant = f"fid_{key[-1]}_without_constant" in extra    # a constant feature: FID and Div n/a
+    if r.get(key) is not None and not (key.startswith("div") and constant):
         return fmt.format(r[key])
-    alt = r.get("extra", {}).get(f"{key}_without_constant")
+    alt = extra.get(f"{key}_without_constant")
     return fmt.format(alt) + "¹" if alt is not None else "n/a"
 
 
