@@ -11,6 +11,20 @@ import torch
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data"
+DWM = ROOT.parent / "shared" / "data" / "dwm"     # Dance with Melody (read in place, never copied)
+
+
+def dwm_song(folder: str, seconds: float):
+    """The first `seconds` of a Dance with Melody song from where its dance starts, (audio,
+    sr); the test is skipped when the data is absent."""
+    import json
+
+    if not (DWM / folder / "audio.mp3").is_file():
+        pytest.skip(f"{DWM / folder}: the Dance with Melody data is not here (../shared/data/dwm)")
+    from midget.audio.io import load_audio
+    audio, sr = load_audio(DWM / folder / "audio.mp3")
+    start = int(json.loads((DWM / folder / "config.json").read_text())["start_position"] / 25 * sr)
+    return audio[start:start + int(seconds * sr)], sr
 
 
 @pytest.fixture

@@ -3,13 +3,12 @@ DanceSession / generate with a style, and a tiny end-to-end `train gpt --styles`
 
 import dataclasses
 import json
-import pathlib
 
 import numpy as np
 import pytest
 import torch
 
-from conftest import tiny_bundle
+from conftest import dwm_song, tiny_bundle
 from midget import style as S
 from midget.audio.signals import click_track
 from midget.config import FeatureConfig, GPTConfig, ModelConfig, preset
@@ -17,7 +16,6 @@ from midget.errors import MidgetError
 from midget.generate import DanceSession, chunks_to_motion, generate
 from midget.models.gpt import CrossCondGPT, count_parameters
 
-DWM = pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "dwm"
 STYLES = ("house", "waltz", "hiphop")
 
 
@@ -173,19 +171,10 @@ def test_auto_picks_by_tempo_and_meter():
         S.pick_style(120, 4, ("krump",))
 
 
-def _dwm_song(folder: str, seconds: float):
-    if not (DWM / folder / "audio.mp3").is_file():
-        pytest.skip(f"{DWM / folder}: the Dance with Melody data is not here (../shared/data/dwm)")
-    from midget.audio.io import load_audio
-    audio, sr = load_audio(DWM / folder / "audio.mp3")
-    start = int(json.loads((DWM / folder / "config.json").read_text())["start_position"] / 25 * sr)
-    return audio[start:start + int(seconds * sr)], sr
-
-
 @pytest.mark.parametrize("folder, expected", [("DANCE_W_3", "waltz"), ("DANCE_C_4", "cha-cha")])
 def test_auto_on_real_ballroom_songs(folder, expected):
     """A waltz and a cha-cha of Dance with Melody, 20 s after the dance starts."""
-    audio, sr = _dwm_song(folder, 20.0)
+    audio, sr = dwm_song(folder, 20.0)
     f = follow(features(audio, sr), BALLROOM)
     assert f.style == expected, (f.bpm, f.meter)
 
