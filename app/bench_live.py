@@ -68,11 +68,11 @@ def song_source(seconds: float, path: str | None = None, blocksize: int = 256, s
 
 def bench_live(bundle, seconds: float = 60.0, blocksize: int = 256, sr: int = 48000,
                beat_guide: int = BEAT_GUIDE, path: str | None = None, dancers: int = 1,
-               foot_lock: bool = True) -> dict:
+               foot_lock: bool = True, smooth: float = 0.0) -> dict:
     from app.engine import Engine
 
     src = song_source(seconds, path, blocksize, sr)
-    eng = Engine(bundle, src, beat_guide=beat_guide, dancers=dancers, foot_lock=foot_lock)
+    eng = Engine(bundle, src, beat_guide=beat_guide, dancers=dancers, foot_lock=foot_lock, smooth=smooth)
     trail = []
     eng.start()
     try:

@@ -201,10 +201,11 @@ class Engine:
     def __init__(self, bundle: Bundle, source, dancers: int = 1, seed: int = 0,
                  temperature: float = 1.0, top_k: int | None = None, beat_guide: int = BEAT_GUIDE,
                  display_delay_s: float | None = None, max_backlog_s: float = 0.25,
-                 on_chunk=None, foot_lock: bool = True, style: str | None = None):
+                 on_chunk=None, foot_lock: bool = True, style: str | None = None, smooth: float = 0.0):
         self.bundle, self.source = bundle, source
         self.session = DanceSession(bundle, seed=seed, temperature=temperature, top_k=top_k,
-                                    dancers=dancers, beat_guide=beat_guide, foot_lock=foot_lock, style=style)
+                                    dancers=dancers, beat_guide=beat_guide, foot_lock=foot_lock, style=style,
+                                    smooth=smooth)
         self.rigged = bundle.cfg.vqvae.pose == "rotations"   # chunks bring their local rotations
         self.timeline = Timeline(dancers, rotations=self.rigged)
         # the session starts at the ring's read position: an engine built mid-stream

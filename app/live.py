@@ -39,6 +39,7 @@ class LiveOptions:
     top_k: int | None = None
     beat_guide: int = BEAT_GUIDE
     foot_lock: bool = True          # planted feet pinned in what is shown, sent and recorded
+    smooth: float = 0.0             # causal smoothing of the same (midget/smoothing.py; 0: off)
     dance_style: str | None = None  # a style name of the model, "auto" or None (midget/style.py); `y` cycles
     dancers: int = 1
     playback: bool = True
@@ -98,7 +99,7 @@ class LiveApp:
                                                  blocksize=opts.blocksize, latency=opts.latency)
         self.engine = Engine(self.bundle, self.source, dancers=opts.dancers, seed=opts.seed,
                              temperature=opts.temperature, top_k=opts.top_k, beat_guide=opts.beat_guide,
-                             foot_lock=opts.foot_lock, style=self.dance_style)
+                             foot_lock=opts.foot_lock, style=self.dance_style, smooth=opts.smooth)
         self.senders = []
         if opts.vmc:
             from app.vmc import VMCSender
@@ -209,7 +210,7 @@ class LiveApp:
             self.engine = Engine(self.bundle, self.source, dancers=self.engine.session.n, seed=self.opts.seed,
                                  temperature=self.engine.session.temperature, top_k=self.opts.top_k,
                                  beat_guide=self.opts.beat_guide, foot_lock=self.opts.foot_lock,
-                                 style=self.dance_style)
+                                 style=self.dance_style, smooth=self.opts.smooth)
             self.engine.start()
         self.say(f"model {job.name}{note}")
         return True

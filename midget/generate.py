@@ -66,6 +66,7 @@ from midget.bundle import Bundle
 from midget.config import CODE_FRAMES
 from midget.errors import MidgetError
 from midget.footlock import FootLock
+from midget.smoothing import SMOOTH, PoseSmoother
 from midget.motion import Motion
 from midget.style import AUTO, StyleFollower, check_style, pick_style, profiles
 
@@ -102,7 +103,7 @@ class DanceSession:
     def __init__(self, bundle: Bundle, seed: int = 0, temperature: float = 1.0,
                  top_k: int | None = None, lookahead: int | None = None, dancers: int = 1,
                  seed_joints: np.ndarray | None = None, beat_guide: int = BEAT_GUIDE,
-                 foot_lock: bool = True, style: str | None = None):
+                 foot_lock: bool = True, style: str | None = None, smooth: float = SMOOTH):
         if dancers < 1:
             raise MidgetError(f"dancers must be at least 1, got {dancers}")
         if beat_guide < 0:
@@ -117,6 +118,7 @@ class DanceSession:
         self.lookahead = bundle.cfg.gpt.lookahead_codes
         self.continuous = not bundle.cfg.ablation.vqvae   # the GPT regresses pose chunks
         self.beat_guide = int(beat_guide)                 # code pairs drawn per step (midget/beatguide.py)
+        self.smoother = PoseSmoother(dancers, smooth) if smooth else None   # causal low-pass (midget/smoothing.py)
         self.footlock = FootLock(dancers) if foot_lock else None   # planted feet stay put (midget/footlock.py)
         self.clock = BeatClock(bundle.cfg.features)
         self.device = next(bundle.gpt.parameters()).device
@@ -198,6 +200,8 @@ class DanceSession:
         self.prev_up = up[:, 0].expand(n, *up.shape[2:]).clone()      # (N,) or (N, P)
         self.prev_down = None if down is None else down[:, 0].expand(n, *down.shape[2:]).clone()
         self.last_pose = np.repeat(self.seed_joints[-1:], n, 0)     # (N, 24, 3) the newest frame decoded
+        if self.smoother is not None:
+            self.smoother.reset(dancers=n)
         if self.footlock is not None:
             self.footlock.reset(dancers=n)
 
@@ -232,7 +236,9 @@ class DanceSession:
         rot = self.dec_state.rotations                                    # (N, 8, 24, 3, 3) or None
         rot = None if rot is None else rot.float().cpu().numpy()
         self.last_pose = joints[:, -1]        # the model's own motion: the guidance scores from it
-        if self.footlock is not None:         # what leaves the session: planted feet pinned
+        if self.smoother is not None:         # what leaves the session: smoothed, then planted feet pinned
+            joints, rot = self.smoother(joints, rot)
+        if self.footlock is not None:
             joints, rot = self.footlock(joints, rot)
         chunk = PoseChunk(self.next_chunk, joints, self._codes(up), self._codes(down), rot, self.style)
         self.prev_up, self.prev_down = up, down
@@ -347,13 +353,14 @@ def warm_up(bundle: Bundle, dancers: int = 1, beat_guide: int = BEAT_GUIDE) -> N
 
 def generate(bundle: Bundle, song, sr: int | None = None, seed: int = 0, temperature: float = 1.0,
              top_k: int | None = None, dancers: int = 1, block: int = 1 << 15,
-             beat_guide: int = BEAT_GUIDE, foot_lock: bool = True, style: str | None = None) -> Motion:
+             beat_guide: int = BEAT_GUIDE, foot_lock: bool = True, style: str | None = None,
+             smooth: float = SMOOTH) -> Motion:
     """A whole song (path or array at `sr`) -> Motion; the streaming session over the file
     (read block by block, so memory grows with the dance, not with the audio). `style`: a
     name the bundle knows, "auto" or None (DanceSession)."""
     from midget.audio.io import AudioStream
     session = DanceSession(bundle, seed=seed, temperature=temperature, top_k=top_k, dancers=dancers,
-                           beat_guide=beat_guide, foot_lock=foot_lock, style=style)
+                           beat_guide=beat_guide, foot_lock=foot_lock, style=style, smooth=smooth)
     chunks: list[PoseChunk] = []
     with contextlib.ExitStack() as stack:
         if isinstance(song, np.ndarray):
@@ -387,7 +394,7 @@ def chunks_to_motion(chunks: list[PoseChunk], frames: int | None = None, dancers
 
 
 def dances_for_split(bundle: Bundle, real, progress=None, label: str | None = None,
-                     beat_guide: int = BEAT_GUIDE, foot_lock: bool = True) -> dict:
+                     beat_guide: int = BEAT_GUIDE, foot_lock: bool = True, smooth: float = SMOOTH) -> dict:
     """A dance for the song of every sequence of an evaluated split (`real`, a
     `midget.metrics.sources.RealSource`), seed k for the k-th sequence so the dancers of one
     song differ: the set `midget eval` scores a bundle by. Returns name -> joints
@@ -401,6 +408,6 @@ def dances_for_split(bundle: Bundle, real, progress=None, label: str | None = No
         song = real.music_file(name)
         if song is None:
             raise MidgetError(f"{name}: no music file to generate a dance for")
-        motion = generate(bundle, song, seed=k, beat_guide=beat_guide, foot_lock=foot_lock)
+        motion = generate(bundle, song, seed=k, beat_guide=beat_guide, foot_lock=foot_lock, smooth=smooth)
         out[name] = prepare_joints(motion.joints, motion.fps, "y", f"{label} on {song}")
     return out

@@ -124,10 +124,11 @@ def _live(args) -> int:
         what += ", steps compiled"
     print(f"live engine, no window: {_song(args)} fed in real time (256-sample blocks), "
           f"model {what} on {describe(args.device)}, lookahead {bundle.cfg.gpt.lookahead_codes}, "
-          f"{args.threads} thread(s), beat guide {args.beat_guide}, foot lock {'on' if args.foot_lock else 'off'}")
+          f"{args.threads} thread(s), beat guide {args.beat_guide}, foot lock {'on' if args.foot_lock else 'off'}, "
+          f"smoothing {args.smooth:g}")
     for n in args.dancers:
         r = bench_live(bundle, args.seconds, beat_guide=args.beat_guide, path=args.input, dancers=n,
-                       foot_lock=args.foot_lock)
+                       foot_lock=args.foot_lock, smooth=args.smooth)
         if args.json:
             print(json.dumps(r))
             continue
@@ -175,7 +176,8 @@ def _show(args) -> int:
               f"{args.threads} thread(s), beat guide {args.beat_guide}, {args.seconds:g} s a row")
         for n in args.dancers:
             opts = LiveOptions(input=args.input or "", bundle=spec, dancers=n, playback=False,
-                               beat_guide=args.beat_guide, foot_lock=args.foot_lock, device=args.device,
+                               beat_guide=args.beat_guide, foot_lock=args.foot_lock, smooth=args.smooth,
+                               device=args.device,
                                compile=args.compile,
                                fps=args.fps, window_process=args.window_process,
                                window_nice=args.window_nice, gl_threads=args.gl_threads,

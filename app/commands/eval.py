@@ -87,7 +87,7 @@ def _names_bundle(spec: str) -> bool:
 
 
 def generate_from_bundle(spec: str, real, device="cpu", beat_guide: int = BEAT_GUIDE,
-                         foot_lock: bool = True) -> dict:
+                         foot_lock: bool = True, smooth: float = 0.0) -> dict:
     """Generate a dance for the song of every sequence of the evaluated split with the
     model bundle `spec` (a bundle directory or name), seed k for the k-th sequence, beat
     guidance `beat_guide`; returns name -> joints (60 fps, y-up)."""
@@ -100,7 +100,7 @@ def generate_from_bundle(spec: str, real, device="cpu", beat_guide: int = BEAT_G
         raise MidgetError(f"{spec}: {what} needs midget.bundle and midget.generate ({exc})") from None
 
     return dances_for_split(load_bundle(spec, device=device), real, _progress("generating"), label=spec,
-                            beat_guide=beat_guide, foot_lock=foot_lock)
+                            beat_guide=beat_guide, foot_lock=foot_lock, smooth=smooth)
 
 
 def _generated(args, real, from_bundle: bool) -> dict:
@@ -108,7 +108,8 @@ def _generated(args, real, from_bundle: bool) -> dict:
 
     path = Path(args.generated)
     if from_bundle:
-        return generate_from_bundle(args.generated, real, args.device, args.beat_guide, args.foot_lock)
+        return generate_from_bundle(args.generated, real, args.device, args.beat_guide, args.foot_lock,
+                                    args.smooth)
     if not path.is_dir():
         raise MidgetError(f"{path}: expected a directory of motion files or a model bundle")
     return load_motion_dir(path, args.up, args.fps)

@@ -16,11 +16,18 @@ def add_beat_guide_arg(p) -> None:
                         f"no effect at temperature 0)")
     p.add_argument("--no-foot-lock", dest="foot_lock", action="store_false",
                    help="show the decoder's raw motion: no pinning of planted feet (midget/footlock.py)")
+    from midget.smoothing import SMOOTH
+    p.add_argument("--smooth", type=float, default=SMOOTH, metavar="S",
+                   help=f"causal smoothing of the shown motion, 0 to below 1: each frame keeps a share S "
+                        f"of the last one (rotations on the skeleton; delays the motion by S/(1-S) "
+                        f"frames; midget/smoothing.py; default {SMOOTH:g}: off)")
 
 
 def check_beat_guide(args) -> None:
     if not 0 <= args.beat_guide <= 256:
         raise MidgetError(f"--beat-guide must be 0 to 256, got {args.beat_guide}")
+    if not 0 <= args.smooth < 1:
+        raise MidgetError(f"--smooth must be at least 0 and below 1, got {args.smooth:g}")
 
 
 def add_generation_args(p) -> None:
@@ -99,7 +106,7 @@ def run(args) -> int:
     check_style_arg(args, bundle)
     motion = generate(bundle, args.song, seed=args.seed, temperature=args.temperature,
                       top_k=args.top_k, dancers=args.dancers, beat_guide=args.beat_guide,
-                      foot_lock=args.foot_lock, style=args.style)
+                      foot_lock=args.foot_lock, style=args.style, smooth=args.smooth)
     if args.dancers == 1 or out.suffix.lower() == ".npz":
         paths = [save_motion(out, motion)]
     else:

@@ -94,7 +94,7 @@ def run(args) -> int:
     from app.live import LiveApp, LiveOptions
 
     opts = LiveOptions(input=args.input, bundle=args.bundle, seed=args.seed, temperature=args.temperature,
-                       top_k=args.top_k, beat_guide=args.beat_guide, foot_lock=args.foot_lock,
+                       top_k=args.top_k, beat_guide=args.beat_guide, foot_lock=args.foot_lock, smooth=args.smooth,
                        dance_style=args.style,
                        dancers=args.dancers, playback=not args.no_playback,
                        blocksize=args.blocksize, latency=latency, fullscreen=args.fullscreen,

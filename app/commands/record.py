@@ -49,7 +49,7 @@ def run(args) -> int:
     source = open_source(args.song, playback=False, blocksize=512)
     engine = Engine(bundle, source, dancers=args.dancers, seed=args.seed,
                     temperature=args.temperature, top_k=args.top_k, beat_guide=args.beat_guide,
-                    foot_lock=args.foot_lock, style=args.style)
+                    foot_lock=args.foot_lock, style=args.style, smooth=args.smooth)
     settings = {"input": args.song, "realtime": args.realtime, "command": "record"}
     rec = Recorder(args.out, engine, settings=settings, say=_say, realtime=args.realtime,
                    video=args.video, video_size=size).start()

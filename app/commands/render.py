@@ -60,7 +60,7 @@ def run(args) -> int:
     t0 = time.perf_counter()
     motion = generate(bundle, args.song, seed=args.seed, temperature=args.temperature,
                       top_k=args.top_k, dancers=args.dancers, beat_guide=args.beat_guide,
-                      foot_lock=args.foot_lock, style=args.style)
+                      foot_lock=args.foot_lock, style=args.style, smooth=args.smooth)
     gen_s = time.perf_counter() - t0
     per_dancer = motion.joints if args.dancers > 1 else motion.joints[None]     # (N, T, 24, 3)
     if npz is not None:
