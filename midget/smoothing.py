@@ -34,6 +34,7 @@ own state keeps the raw motion.
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from midget import skeleton as sk
 from midget.errors import MidgetError
@@ -115,8 +116,9 @@ class PoseSmoother:
         s = self.smoothing
         rot_out = np.empty(rotations.shape, np.float64)
         root_out = np.empty(joints.shape[:2] + (3,), np.float64)
+        rots, roots = rotations.astype(np.float64), joints[:, :, 0].astype(np.float64)
         for f in range(joints.shape[1]):
-            raw_r, raw_p = rotations[:, f].astype(np.float64), joints[:, f, 0].astype(np.float64)
+            raw_r, raw_p = rots[:, f], roots[:, f]
             if self.rot is None:
                 self.rot, self.pos = raw_r, raw_p
             else:
@@ -127,5 +129,6 @@ class PoseSmoother:
                 self.rot = np.where(far[..., None, None], raw_r, step)
                 self.pos = (1.0 - s) * raw_p + s * self.pos
             rot_out[:, f], root_out[:, f] = self.rot, self.pos
-        out_joints = sk.fk_np(rot_out, root_out)                                  # (N, F, 24, 3)
+        rel_joints = sk.fk_levels(torch.from_numpy(rot_out)).numpy()             # (N, F, 24, 3), root at 0
+        out_joints = rel_joints + root_out[:, :, None]
         return out_joints.astype(joints.dtype), rot_out.astype(rotations.dtype)

@@ -40,7 +40,7 @@ def test_a_step_of_the_root_is_followed_as_one_minus_s_to_the_k():
     j1, r1 = _pose(6, root=(0.3, 0.9, 0.0))
     sm = PoseSmoother(1, s)
     out0, _ = sm(j0, r0)
-    assert np.array_equal(out0, j0)                              # the first frame passes
+    assert np.allclose(out0, j0, atol=1e-6)                      # the first frame passes
     out, rot = sm(j1, r1)
     x = out[0, :, 0, 0]
     assert np.allclose(x, 0.3 * (1 - s ** np.arange(1, 7)), atol=1e-6)
