@@ -65,7 +65,7 @@ class ForcedSession(DanceSession):
     chunks < t (not its own choices); the logits of every step are kept."""
 
     def __init__(self, bundle: Bundle, codes_up: np.ndarray, codes_down: np.ndarray):
-        super().__init__(bundle, temperature=0.0, beat_guide=0, foot_lock=False)   # the decoder itself
+        super().__init__(bundle, temperature=0.0, beat_guide=0, foot_lock=False, smooth=0.0)  # the decoder itself
         self.forced_up, self.forced_down = codes_up, codes_down
         self.logits: list[tuple[torch.Tensor, torch.Tensor]] = []
 
@@ -100,7 +100,7 @@ def generated(bundle: Bundle) -> dict[str, np.ndarray]:
     _guard(bundle)
     audio, sr = reference_song()
     feats = MusicFrontend(bundle.cfg.features).extract(audio, sr)                    # (T, D)
-    greedy = generate(bundle, audio, sr, temperature=0.0, foot_lock=False)
+    greedy = generate(bundle, audio, sr, temperature=0.0, foot_lock=False, smooth=0.0)
     forced = ForcedSession(bundle, greedy.codes_up, greedy.codes_down)
     _feed(forced, audio, sr)
     top_up, top_down = _top2(forced.logits)
