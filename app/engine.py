@@ -59,6 +59,7 @@ from midget.audio.features import bpm_of
 from midget.bundle import Bundle
 from midget.config import CODE_FRAMES, FPS
 from midget.beatguide import BEAT_GUIDE
+from midget.smoothing import SMOOTH
 from midget.errors import MidgetError
 from midget.generate import DanceSession, PoseChunk
 
@@ -201,7 +202,7 @@ class Engine:
     def __init__(self, bundle: Bundle, source, dancers: int = 1, seed: int = 0,
                  temperature: float = 1.0, top_k: int | None = None, beat_guide: int = BEAT_GUIDE,
                  display_delay_s: float | None = None, max_backlog_s: float = 0.25,
-                 on_chunk=None, foot_lock: bool = True, style: str | None = None, smooth: float = 0.0):
+                 on_chunk=None, foot_lock: bool = True, style: str | None = None, smooth: float = SMOOTH):
         self.bundle, self.source = bundle, source
         self.session = DanceSession(bundle, seed=seed, temperature=temperature, top_k=top_k,
                                     dancers=dancers, beat_guide=beat_guide, foot_lock=foot_lock, style=style,

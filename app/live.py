@@ -24,6 +24,7 @@ from app.engine import Engine
 from app.hud import HudState, beat_flash
 from midget.bundle import available, load_bundle
 from midget.beatguide import BEAT_GUIDE
+from midget.smoothing import SMOOTH
 from midget.device import resolve_device
 from midget.errors import MidgetError
 
@@ -39,7 +40,7 @@ class LiveOptions:
     top_k: int | None = None
     beat_guide: int = BEAT_GUIDE
     foot_lock: bool = True          # planted feet pinned in what is shown, sent and recorded
-    smooth: float = 0.0             # causal smoothing of the same (midget/smoothing.py; 0: off)
+    smooth: float = SMOOTH          # causal smoothing of the same (midget/smoothing.py; 0: off)
     dance_style: str | None = None  # a style name of the model, "auto" or None (midget/style.py); `y` cycles
     dancers: int = 1
     playback: bool = True

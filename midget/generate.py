@@ -23,6 +23,10 @@ code pairs per dancer from the GPT's distribution, decodes all of them in one ba
 and keeps, per dancer, the pair whose 8 frames pause nearest the beats of the causal beat
 clock. K 0 or 1 is plain sampling; greedy decoding (temperature 0) is never guided.
 
+Smoothing (`smooth`, 0.5 by default; midget/smoothing.py): what leaves the session is first
+smoothed by a causal one-pole filter on the skeleton (root and local rotations; one frame of
+delay at 0.5), which takes out the jumps between chunks; 0 turns it off.
+
 Foot lock (`foot_lock`, on by default; midget/footlock.py): what leaves the session, every
 chunk's joints and rotations, has its planted feet held where they landed (two-bone IK on
 the legs, causal, blended out at release). The model's own state (the decoder, the beat

@@ -39,7 +39,7 @@ import torch
 from midget import skeleton as sk
 from midget.errors import MidgetError
 
-SMOOTH = 0.0                    # the sessions' default smoothing (0: off)
+SMOOTH = 0.5                    # the sessions' default smoothing: one frame of delay (0: off)
 NEAR_HALF_TURN = np.pi - 1e-3   # a relative rotation this large has no reliable shortest arc
 
 

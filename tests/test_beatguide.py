@@ -73,9 +73,10 @@ def test_guidance_puts_the_pauses_of_a_dance_on_the_clicks():
     beats = np.round(times * 60)
     bundle = tiny_bundle()
     for seed in range(3):
-        # the decoder's own motion, which guidance scores (the foot lock reshapes random legs)
-        plain = generate(bundle, audio, sr, seed=seed, beat_guide=0, foot_lock=False).joints
-        guided = generate(bundle, audio, sr, seed=seed, beat_guide=8, foot_lock=False).joints
+        # the decoder's own motion, which guidance scores (the foot lock reshapes random legs,
+        # the smoothing delays the pauses)
+        plain = generate(bundle, audio, sr, seed=seed, beat_guide=0, foot_lock=False, smooth=0.0).joints
+        guided = generate(bundle, audio, sr, seed=seed, beat_guide=8, foot_lock=False, smooth=0.0).joints
         ba_plain = beat_align_score(beats, motion_beats(plain))
         ba_guided = beat_align_score(beats, motion_beats(guided))
         print(f"seed {seed}: BA plain {ba_plain:.3f}, guided {ba_guided:.3f}")

@@ -104,7 +104,7 @@ def test_session_smooths_what_it_shows_and_keeps_its_codes():
     b = tiny_bundle()
     sr = 30720
     audio, _ = click_track(120, 4.0, sr)
-    raw = generate(b, audio, sr, seed=0, foot_lock=False)
+    raw = generate(b, audio, sr, seed=0, foot_lock=False, smooth=0.0)
     smooth = generate(b, audio, sr, seed=0, foot_lock=False, smooth=0.5)
     assert np.array_equal(raw.codes_up, smooth.codes_up) and np.array_equal(raw.codes_down, smooth.codes_down)
     assert not np.array_equal(raw.joints, smooth.joints)

@@ -11,6 +11,7 @@ import numpy as np
 
 from app.commands.generate import add_beat_guide_arg, check_beat_guide
 from midget.config import BEAT_GUIDE
+from midget.smoothing import SMOOTH
 from midget.device import add_device_arg
 from midget.errors import MidgetError
 from midget.metrics.kinetic import ENERGY_MODES
@@ -87,7 +88,7 @@ def _names_bundle(spec: str) -> bool:
 
 
 def generate_from_bundle(spec: str, real, device="cpu", beat_guide: int = BEAT_GUIDE,
-                         foot_lock: bool = True, smooth: float = 0.0) -> dict:
+                         foot_lock: bool = True, smooth: float = SMOOTH) -> dict:
     """Generate a dance for the song of every sequence of the evaluated split with the
     model bundle `spec` (a bundle directory or name), seed k for the k-th sequence, beat
     guidance `beat_guide`; returns name -> joints (60 fps, y-up)."""

@@ -20,7 +20,7 @@ def add_beat_guide_arg(p) -> None:
     p.add_argument("--smooth", type=float, default=SMOOTH, metavar="S",
                    help=f"causal smoothing of the shown motion, 0 to below 1: each frame keeps a share S "
                         f"of the last one (rotations on the skeleton; delays the motion by S/(1-S) "
-                        f"frames; midget/smoothing.py; default {SMOOTH:g}: off)")
+                        f"frames; midget/smoothing.py; default {SMOOTH:g}; 0: off)")
 
 
 def check_beat_guide(args) -> None:
