@@ -10,7 +10,7 @@ STAMP := $(VENV)/.installed
 LOCK := constraints.txt
 APT_PKGS := libportaudio2 libegl1 libgl1 libgles2 libegl-mesa0 libgl1-mesa-dri xvfb xauth
 
-.PHONY: setup demo test bench clean system lock default-model gpu-check gpu-wheels
+.PHONY: setup demo test bench clean system lock default-model ballroom-model gpu-check gpu-wheels
 
 setup: $(STAMP)
 
@@ -62,6 +62,21 @@ default-model: setup
 	rm -rf midget/weights/default && cp -r $(DEFAULT_RUN)/gpt/bundle midget/weights/default
 	$(VENV)/bin/midget selfcheck --record          # what it generates on this machine: `midget selfcheck` compares
 	$(VENV)/bin/python -c "from midget.bundle import load_bundle; load_bundle('default'); print('installed midget/weights/default')"
+
+# The ballroom model (midget/weights/ballroom, docs/ballroom.md): the default recipe with
+# style tokens on Dance with Melody's train split alone (about 75 min on 2 cores); it dances
+# plainly sampled by default (its bundle's beat_guide 0: guidance made it worse).
+DWM := ../shared/data/dwm
+BALLROOM_RUN := runs/ballroom
+ballroom-model: setup
+	$(VENV)/bin/midget data import-dwm $(DWM) --out $(BALLROOM_RUN)/corpus
+	OMP_NUM_THREADS=1 $(VENV)/bin/midget train vqvae --preset small --data aistpp:$(BALLROOM_RUN)/corpus \
+	  --seed 0 --steps 2000 --pose rotations --contact-weight 1 --out $(BALLROOM_RUN)/vqvae
+	OMP_NUM_THREADS=1 $(VENV)/bin/midget train gpt --vqvae $(BALLROOM_RUN)/vqvae --data aistpp:$(BALLROOM_RUN)/corpus \
+	  --seed 0 --steps 1000 --lookahead 0 --code-noise 0.15 --beat-input --beat-tracker pll --styles \
+	  --out $(BALLROOM_RUN)/gpt
+	rm -rf midget/weights/ballroom && cp -r $(BALLROOM_RUN)/gpt/bundle midget/weights/ballroom
+	$(VENV)/bin/python -c "from midget.bundle import update_info, load_bundle; update_info('midget/weights/ballroom', beat_guide=0); load_bundle('ballroom'); print('installed midget/weights/ballroom')"
 
 bench: setup
 	$(VENV)/bin/midget bench all

@@ -26,7 +26,6 @@ import time
 
 import numpy as np
 
-from midget.config import BEAT_GUIDE
 from midget.smoothing import SMOOTH
 from midget.errors import MidgetError
 
@@ -68,7 +67,7 @@ def song_source(seconds: float, path: str | None = None, blocksize: int = 256, s
 
 
 def bench_live(bundle, seconds: float = 60.0, blocksize: int = 256, sr: int = 48000,
-               beat_guide: int = BEAT_GUIDE, path: str | None = None, dancers: int = 1,
+               beat_guide: int | None = None, path: str | None = None, dancers: int = 1,
                foot_lock: bool = True, smooth: float = SMOOTH) -> dict:
     from app.engine import Engine
 

@@ -58,7 +58,6 @@ from midget import skeleton as sk
 from midget.audio.features import bpm_of
 from midget.bundle import Bundle
 from midget.config import CODE_FRAMES, FPS
-from midget.beatguide import BEAT_GUIDE
 from midget.smoothing import SMOOTH
 from midget.errors import MidgetError
 from midget.generate import DanceSession, PoseChunk
@@ -200,7 +199,7 @@ class Engine:
     """Runs a DanceSession on a source in a worker thread (or in virtual time)."""
 
     def __init__(self, bundle: Bundle, source, dancers: int = 1, seed: int = 0,
-                 temperature: float = 1.0, top_k: int | None = None, beat_guide: int = BEAT_GUIDE,
+                 temperature: float = 1.0, top_k: int | None = None, beat_guide: int | None = None,
                  display_delay_s: float | None = None, max_backlog_s: float = 0.25,
                  on_chunk=None, foot_lock: bool = True, style: str | None = None, smooth: float = SMOOTH):
         self.bundle, self.source = bundle, source

@@ -205,6 +205,22 @@ def save_bundle(bundle: Bundle, directory) -> Path:
     return d
 
 
+def update_info(directory, **fields) -> dict:
+    """Set fields of a saved bundle's info (bundle.json; the weights and their checksum are
+    untouched), e.g. the beat guidance it dances with by default (``beat_guide=0``); returns
+    the new info."""
+    path = Path(directory) / CONFIG_FILE
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise MidgetError(f"{path}: cannot read the bundle's config ({exc})") from None
+    meta["info"] = {**meta.get("info", {}), **fields}
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    tmp.replace(path)
+    return meta["info"]
+
+
 def resolve(name_or_path) -> Path:
     p = Path(name_or_path)
     if (p / CONFIG_FILE).is_file():

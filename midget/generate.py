@@ -91,6 +91,12 @@ class PoseChunk:
         return self.index * CODE_FRAMES
 
 
+def bundle_beat_guide(bundle: Bundle) -> int:
+    """The beat guidance a bundle dances with unless told otherwise: its info's "beat_guide"
+    (a model that dances best plainly sampled records 0), else BEAT_GUIDE."""
+    return int(bundle.info.get("beat_guide", BEAT_GUIDE))
+
+
 def standing_pose(frames: int = CODE_FRAMES) -> np.ndarray:
     """A relaxed standing pose (arms down, feet on y = 0), (frames, 24, 3)."""
     aa = np.zeros((24, 3))
@@ -106,10 +112,11 @@ class DanceSession:
 
     def __init__(self, bundle: Bundle, seed: int = 0, temperature: float = 1.0,
                  top_k: int | None = None, lookahead: int | None = None, dancers: int = 1,
-                 seed_joints: np.ndarray | None = None, beat_guide: int = BEAT_GUIDE,
+                 seed_joints: np.ndarray | None = None, beat_guide: int | None = None,
                  foot_lock: bool = True, style: str | None = None, smooth: float = SMOOTH):
         if dancers < 1:
             raise MidgetError(f"dancers must be at least 1, got {dancers}")
+        beat_guide = bundle_beat_guide(bundle) if beat_guide is None else beat_guide
         if beat_guide < 0:
             raise MidgetError(f"beat_guide must be 0 or more, got {beat_guide}")
         if lookahead is not None and lookahead != bundle.cfg.gpt.lookahead_codes:
@@ -344,7 +351,7 @@ class DanceSession:
         return self._frames(self.frontend.flush(), False)
 
 
-def warm_up(bundle: Bundle, dancers: int = 1, beat_guide: int = BEAT_GUIDE) -> None:
+def warm_up(bundle: Bundle, dancers: int = 1, beat_guide: int | None = None) -> None:
     """One second of silence through a throwaway session, so that a compiled bundle
     (`Bundle.compile_step`) builds its graphs for this number of dancers before a show starts;
     then it is sealed (`Bundle.seal_compiled`): another number of dancers later runs eager
@@ -357,7 +364,7 @@ def warm_up(bundle: Bundle, dancers: int = 1, beat_guide: int = BEAT_GUIDE) -> N
 
 def generate(bundle: Bundle, song, sr: int | None = None, seed: int = 0, temperature: float = 1.0,
              top_k: int | None = None, dancers: int = 1, block: int = 1 << 15,
-             beat_guide: int = BEAT_GUIDE, foot_lock: bool = True, style: str | None = None,
+             beat_guide: int | None = None, foot_lock: bool = True, style: str | None = None,
              smooth: float = SMOOTH) -> Motion:
     """A whole song (path or array at `sr`) -> Motion; the streaming session over the file
     (read block by block, so memory grows with the dance, not with the audio). `style`: a
@@ -398,7 +405,7 @@ def chunks_to_motion(chunks: list[PoseChunk], frames: int | None = None, dancers
 
 
 def dances_for_split(bundle: Bundle, real, progress=None, label: str | None = None,
-                     beat_guide: int = BEAT_GUIDE, foot_lock: bool = True, smooth: float = SMOOTH) -> dict:
+                     beat_guide: int | None = None, foot_lock: bool = True, smooth: float = SMOOTH) -> dict:
     """A dance for the song of every sequence of an evaluated split (`real`, a
     `midget.metrics.sources.RealSource`), seed k for the k-th sequence so the dancers of one
     song differ: the set `midget eval` scores a bundle by. Returns name -> joints

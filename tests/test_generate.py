@@ -145,3 +145,18 @@ def test_bundle_with_config_of_another_preset_names_the_tensor(tmp_path, bundle)
     (d / "bundle.json").write_text(json.dumps(meta))
     with pytest.raises(MidgetError, match="unknown field 'n_heads' for GPTConfig"):
         load_bundle(d)
+
+
+def test_a_bundle_can_say_how_it_dances_by_default(tmp_path):
+    """info["beat_guide"] (midget.bundle.update_info) is the guidance a session uses unless
+    given one; the weights' checksum still holds after the edit."""
+    from midget.bundle import update_info
+    from midget.config import BEAT_GUIDE
+
+    d = save_bundle(tiny_bundle(), tmp_path / "b")
+    assert DanceSession(load_bundle(d)).beat_guide == BEAT_GUIDE
+    assert update_info(d, beat_guide=0)["beat_guide"] == 0
+    b = load_bundle(d)                                   # verifies the sha256 again
+    assert DanceSession(b).beat_guide == 0 and DanceSession(b, beat_guide=3).beat_guide == 3
+    with pytest.raises(MidgetError, match="cannot read the bundle's config"):
+        update_info(tmp_path / "nothing", beat_guide=0)

@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 
 from app.commands.generate import add_beat_guide_arg, check_beat_guide
-from midget.config import BEAT_GUIDE
 from midget.smoothing import SMOOTH
 from midget.device import add_device_arg
 from midget.errors import MidgetError
@@ -87,7 +86,7 @@ def _names_bundle(spec: str) -> bool:
     return _is_bundle(path) or not path.exists() or _shipped_name(spec, path)
 
 
-def generate_from_bundle(spec: str, real, device="cpu", beat_guide: int = BEAT_GUIDE,
+def generate_from_bundle(spec: str, real, device="cpu", beat_guide: int | None = None,
                          foot_lock: bool = True, smooth: float = SMOOTH) -> dict:
     """Generate a dance for the song of every sequence of the evaluated split with the
     model bundle `spec` (a bundle directory or name), seed k for the k-th sequence, beat
@@ -102,6 +101,19 @@ def generate_from_bundle(spec: str, real, device="cpu", beat_guide: int = BEAT_G
 
     return dances_for_split(load_bundle(spec, device=device), real, _progress("generating"), label=spec,
                             beat_guide=beat_guide, foot_lock=foot_lock, smooth=smooth)
+
+
+def _bundle_beat_guide(spec: str) -> int:
+    """The beat guidance bundle `spec` dances with by default, from its bundle.json alone."""
+    import json
+
+    from midget.bundle import CONFIG_FILE, resolve
+    from midget.config import BEAT_GUIDE
+    try:
+        info = json.loads((resolve(spec) / CONFIG_FILE).read_text()).get("info", {})
+    except (OSError, ValueError, AttributeError):
+        return BEAT_GUIDE                             # load_bundle names what is wrong with it
+    return int(info.get("beat_guide", BEAT_GUIDE))
 
 
 def _generated(args, real, from_bundle: bool) -> dict:
@@ -187,6 +199,8 @@ def run(args) -> int:
     from_bundle = _names_bundle(args.generated)
     if args.baselines and not from_bundle:
         raise MidgetError(f"{args.generated}: --baselines needs a model bundle (its decoder makes the random-code row)")
+    if from_bundle and args.beat_guide is None:     # the bundle's own, said in the table's footer
+        args.beat_guide = _bundle_beat_guide(args.generated)
     real = open_real(args.real, args.split, args.up, args.fps, progress=_progress("real"))
     generated = _generated(args, real, from_bundle)
     label = f"Generated ({Path(args.generated).name})"

@@ -10,10 +10,10 @@ from midget.errors import MidgetError
 
 def add_beat_guide_arg(p) -> None:
     from midget.config import BEAT_GUIDE
-    p.add_argument("--beat-guide", type=int, default=BEAT_GUIDE, metavar="K",
+    p.add_argument("--beat-guide", type=int, default=None, metavar="K",
                    help=f"draw K code pairs a step and keep the one whose motion slows down on the "
-                        f"beats and moves between them (default {BEAT_GUIDE}; 0 or 1: plain sampling; "
-                        f"no effect at temperature 0)")
+                        f"beats and moves between them (default: the model's own, {BEAT_GUIDE} unless "
+                        f"its bundle says otherwise; 0 or 1: plain sampling; no effect at temperature 0)")
     p.add_argument("--no-foot-lock", dest="foot_lock", action="store_false",
                    help="show the decoder's raw motion: no pinning of planted feet (midget/footlock.py)")
     from midget.smoothing import SMOOTH
@@ -23,8 +23,13 @@ def add_beat_guide_arg(p) -> None:
                         f"frames; midget/smoothing.py; default {SMOOTH:g}; 0: off)")
 
 
+def guide_text(beat_guide: int | None) -> str:
+    """--beat-guide as a progress line says it."""
+    return "the model's own" if beat_guide is None else str(beat_guide)
+
+
 def check_beat_guide(args) -> None:
-    if not 0 <= args.beat_guide <= 256:
+    if args.beat_guide is not None and not 0 <= args.beat_guide <= 256:
         raise MidgetError(f"--beat-guide must be 0 to 256, got {args.beat_guide}")
     if not 0 <= args.smooth < 1:
         raise MidgetError(f"--smooth must be at least 0 and below 1, got {args.smooth:g}")

@@ -3,9 +3,10 @@
     .venv/bin/python docs/tools/ballroom_frames.py --corpus corpora/dwm [--bundle ballroom]
 
 For one test dance of each style, the real dancer (grey, left) and the bundle's dance to the
-same song (orange, right; live defaults: beat-guided, foot lock, style auto) at the same
-instants, each centred over its own root (ballroom travels across the floor), drawn
-offscreen with the project's renderer (EGL). Writes docs/img/ballroom_frames.png.
+same song (orange, right; the live defaults: the model's own beat guidance, smoothing, foot
+lock, style auto) at the same instants, each centred over its own root (ballroom travels
+across the floor), drawn offscreen with the project's renderer (EGL). Writes
+docs/img/ballroom_frames.png.
 """
 
 from __future__ import annotations
@@ -35,9 +36,9 @@ def centred(pose: np.ndarray) -> np.ndarray:
     return pose - np.array([pose[0, 0], 0.0, pose[0, 2]])
 
 
-def dance(bundle, audio: np.ndarray, sr: int):
+def dance(bundle, audio: np.ndarray, sr: int, beat_guide: int | None = None):
     """The live defaults over the whole song: joints (T, 24, 3) and the style of each frame."""
-    session = DanceSession(bundle, seed=0)
+    session = DanceSession(bundle, seed=0, beat_guide=beat_guide)
     chunks = session.push(audio, sr) + session.flush()
     frames = int(np.ceil(len(audio) / sr * 60))
     styles = [c.style for c in chunks for _ in range(8)]
@@ -60,6 +61,8 @@ def main(argv=None) -> int:
     ap.add_argument("--times", default="8,16,24,32", help="seconds into each dance")
     ap.add_argument("--out", default=str(ROOT / "docs" / "img" / "ballroom_frames.png"))
     ap.add_argument("--cell", type=int, default=360, help="height of one picture, pixels")
+    ap.add_argument("--beat-guide", type=int, default=None, metavar="K",
+                    help="draws a step (default: the model's own, as live; 0: plain sampling)")
     args = ap.parse_args(argv)
 
     ds = AISTDataset(Path(args.corpus))
@@ -73,7 +76,7 @@ def main(argv=None) -> int:
         for name in one_per_style(ds):
             seq = ds.load(name, require_music=True)
             audio, sr = load_audio(seq.music_path)
-            made, styles = dance(bundle, audio, sr)
+            made, styles = dance(bundle, audio, sr, args.beat_guide)
             cells = []
             for t in times:
                 k = min(int(t * 60), len(seq.joints) - 1, len(made) - 1)
