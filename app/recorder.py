@@ -285,6 +285,8 @@ class Recorder:
                 "started": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
                 "bundle": eng.bundle.name, "seed": sess.seed, "temperature": sess.temperature,
                 "top_k": sess.top_k, "beat_guide": sess.beat_guide, "dancers": sess.n,
+                "smooth": 0.0 if sess.smoother is None else sess.smoother.smoothing,
+                "foot_lock": sess.footlock is not None,
                 "lookahead_codes": sess.lookahead,
                 "style": "auto" if sess.auto_style else sess.style, "styles": list(sess.styles),
                 "samplerate": int(eng.source.samplerate), "fps": FPS, "settings": self.settings}

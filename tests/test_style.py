@@ -352,6 +352,7 @@ def test_live_y_key_cycles_the_styles_and_the_recording_notes_them(styled_dir, s
     assert rec.wait(30) and not rec.error
     manifest = json.loads((rec.dir / "manifest.json").read_text())
     assert manifest["style"] == "waltz" and manifest["styles"] == list(STYLES)
+    assert (manifest["smooth"], manifest["foot_lock"], manifest["beat_guide"]) == (0.5, True, 4)   # the live defaults
     changes = manifest["style_changes"]
     assert [c["style"] for c in changes] == ["waltz", "hiphop", "house", "waltz"]
     # the first chunk, the first after 2 s and after 3 s of audio (lookahead 0: chunk t is made
