@@ -53,7 +53,7 @@ def main() -> None:
         print(f"| {label} | {score(r, 'fid_k')} | {score(r, 'fid_g')} | {score(r, 'div_k')} | "
               f"{score(r, 'div_g')} | {score(r, 'ba', '{:.3f}')} | {score(r, 'bc', '{:.3f}')} |")
 
-    print("\n| | PFC | bone CV (worst) | toe sliding, m/s | on the floor | penetration, mm (max) | jitter, m/s³ |"
+    print("\n| | PFC (5 s clips) | bone CV (worst) | toe sliding, m/s | on the floor | penetration, mm (max) | jitter, m/s³ |"
           "\n|---|---:|---:|---:|---:|---:|---:|")
     for label, r, _ in rows:
         print(f"| {label} | {r['pfc_5s']:.3f} | {100 * r['bone_cv_worst']:.2f} % | {r['foot_slide']:.3f} | "
