@@ -105,7 +105,8 @@ def _rotation(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return c * _EYE + s * _skew(axis) + (1.0 - c) * (axis[..., :, None] * axis[..., None, :])
 
 
-def _axis_angle_matrix(aa: np.ndarray) -> np.ndarray:
+def axis_angle_matrix(aa: np.ndarray) -> np.ndarray:
+    """numpy Rodrigues: axis-angle vectors (..., 3) -> (..., 3, 3) (also midget/smoothing.py's)."""
     angle = np.sqrt(_dot(aa, aa))
     return _rotation(aa / np.maximum(angle, 1e-12)[..., None], angle)
 
@@ -370,7 +371,7 @@ class FootLock:
             foot_t = np.where(planted[..., None, None], pin_foot, foot)
             if blending.any():
                 foot_t = np.where(blending[..., None, None],
-                                  foot @ _axis_angle_matrix(weight[..., None] * offset_aa), foot_t)
+                                  foot @ axis_angle_matrix(weight[..., None] * offset_aa), foot_t)
             toe_rel = _apply(foot_t, _OFF_TOE)
         else:
             foot_t = np.where(planted[..., None], pin_foot, foot + weight[..., None] * offset_aa)

@@ -38,6 +38,7 @@ import torch
 
 from midget import skeleton as sk
 from midget.errors import MidgetError
+from midget.footlock import axis_angle_matrix
 
 SMOOTH = 0.5                    # the sessions' default smoothing: one frame of delay (0: off)
 NEAR_HALF_TURN = np.pi - 1e-3   # a relative rotation this large has no reliable shortest arc
@@ -52,25 +53,6 @@ def _log(m: np.ndarray) -> np.ndarray:
     small = sin < 1e-6
     factor = np.where(small, 0.5 + angle ** 2 / 12.0, angle / (2.0 * np.where(small, 1.0, sin)))
     return v * factor[..., None]
-
-
-def _exp(w: np.ndarray) -> np.ndarray:
-    """(..., 3) axis-angle vectors -> (..., 3, 3) rotation matrices (Rodrigues)."""
-    angle = np.linalg.norm(w, axis=-1)
-    small = angle < 1e-8
-    k = w / np.where(small, 1.0, angle)[..., None]
-    kx = np.zeros(w.shape[:-1] + (3, 3))
-    kx[..., 0, 1], kx[..., 0, 2], kx[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
-    kx = kx - np.swapaxes(kx, -1, -2)
-    s, c = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
-    r = np.eye(3) + s * kx + (1.0 - c) * (kx @ kx)
-    return np.where(small[..., None, None], np.eye(3) + _skew(w), r)
-
-
-def _skew(w: np.ndarray) -> np.ndarray:
-    out = np.zeros(w.shape[:-1] + (3, 3))
-    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
-    return out - np.swapaxes(out, -1, -2)
 
 
 class PoseSmoother:
@@ -124,7 +106,7 @@ class PoseSmoother:
             else:
                 rel = np.swapaxes(self.rot, -1, -2) @ raw_r                       # (N, 24, 3, 3)
                 w = _log(rel)                                                     # (N, 24, 3)
-                step = self.rot @ _exp((1.0 - s) * w)
+                step = self.rot @ axis_angle_matrix((1.0 - s) * w)
                 far = np.linalg.norm(w, axis=-1) > NEAR_HALF_TURN
                 self.rot = np.where(far[..., None, None], raw_r, step)
                 self.pos = (1.0 - s) * raw_p + s * self.pos

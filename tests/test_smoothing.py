@@ -8,7 +8,8 @@ import pytest
 from conftest import tiny_bundle
 from midget import skeleton as sk
 from midget.errors import MidgetError
-from midget.smoothing import PoseSmoother, _exp, _log
+from midget.footlock import axis_angle_matrix
+from midget.smoothing import PoseSmoother, _log
 
 
 def _pose(frames: int, angle=0.0, root=(0.0, 0.9, 0.0)):
@@ -22,12 +23,12 @@ def _pose(frames: int, angle=0.0, root=(0.0, 0.9, 0.0)):
     return sk.fk_np(rot, roots)[None], rot[None]
 
 
-def test_log_and_exp_are_inverse():
+def test_log_inverts_the_rotation():
     rng = np.random.default_rng(0)
     w = rng.normal(size=(200, 3))
     w *= (rng.uniform(0, 3.0, 200) / np.linalg.norm(w, axis=-1))[:, None]   # angles 0..3 rad
     w[:3] = [[0, 0, 0], [1e-9, 0, 0], [0, 2e-7, 0]]
-    m = _exp(w)
+    m = axis_angle_matrix(w)
     assert np.allclose(m @ np.swapaxes(m, -1, -2), np.eye(3), atol=1e-12)
     assert np.allclose(_log(m), w, atol=1e-9)
     ref = sk.axis_angle_to_matrix(sk._t(w)).numpy()
