@@ -37,7 +37,7 @@ class LiveOptions:
     seed: int = 0
     temperature: float = 1.0
     top_k: int | None = None
-    beat_guide: int | None = None   # draws a step; None: the model's own (midget.generate.bundle_beat_guide)
+    beat_guide: int | None = None   # draws a step; None: the model's own (midget.bundle.default_beat_guide)
     foot_lock: bool = True          # planted feet pinned in what is shown, sent and recorded
     smooth: float = SMOOTH          # causal smoothing of the same (midget/smoothing.py; 0: off)
     dance_style: str | None = None  # a style name of the model, "auto" or None (midget/style.py); `y` cycles

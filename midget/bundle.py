@@ -28,7 +28,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from midget import __version__
-from midget.config import ModelConfig
+from midget.config import BEAT_GUIDE, ModelConfig
 from midget.errors import MidgetError
 from midget.models.int8 import Int8Linear, quantize_int8
 
@@ -203,6 +203,21 @@ def save_bundle(bundle: Bundle, directory) -> Path:
         raise MidgetError(f"{d}: cannot write bundle ({exc.strerror})") from None
     bundle.path = d
     return d
+
+
+def default_beat_guide(info: dict) -> int:
+    """The beat guidance a bundle dances with unless told otherwise: its info's "beat_guide"
+    (a model that dances best plainly sampled records 0), else BEAT_GUIDE."""
+    return int(info.get("beat_guide", BEAT_GUIDE))
+
+
+def read_info(name_or_path) -> dict:
+    """A bundle's info from its bundle.json alone (no weights read)."""
+    path = resolve(name_or_path) / CONFIG_FILE
+    try:
+        return json.loads(path.read_text()).get("info", {})
+    except (OSError, ValueError, AttributeError) as exc:
+        raise MidgetError(f"{path}: cannot read the bundle's config ({exc})") from None
 
 
 def update_info(directory, **fields) -> dict:

@@ -65,8 +65,8 @@ import torch
 
 from midget import skeleton as sk
 from midget.audio.features import MusicFrontend
-from midget.beatguide import BEAT_GUIDE, REACH, BeatClock, chunk_beat_input, guided_decode, near_beats
-from midget.bundle import Bundle
+from midget.beatguide import REACH, BeatClock, chunk_beat_input, guided_decode, near_beats
+from midget.bundle import Bundle, default_beat_guide
 from midget.config import CODE_FRAMES
 from midget.errors import MidgetError
 from midget.footlock import FootLock
@@ -91,12 +91,6 @@ class PoseChunk:
         return self.index * CODE_FRAMES
 
 
-def bundle_beat_guide(bundle: Bundle) -> int:
-    """The beat guidance a bundle dances with unless told otherwise: its info's "beat_guide"
-    (a model that dances best plainly sampled records 0), else BEAT_GUIDE."""
-    return int(bundle.info.get("beat_guide", BEAT_GUIDE))
-
-
 def standing_pose(frames: int = CODE_FRAMES) -> np.ndarray:
     """A relaxed standing pose (arms down, feet on y = 0), (frames, 24, 3)."""
     aa = np.zeros((24, 3))
@@ -116,7 +110,7 @@ class DanceSession:
                  foot_lock: bool = True, style: str | None = None, smooth: float = SMOOTH):
         if dancers < 1:
             raise MidgetError(f"dancers must be at least 1, got {dancers}")
-        beat_guide = bundle_beat_guide(bundle) if beat_guide is None else beat_guide
+        beat_guide = default_beat_guide(bundle.info) if beat_guide is None else beat_guide
         if beat_guide < 0:
             raise MidgetError(f"beat_guide must be 0 or more, got {beat_guide}")
         if lookahead is not None and lookahead != bundle.cfg.gpt.lookahead_codes:

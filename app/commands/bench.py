@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 
-from app.commands.generate import add_beat_guide_arg, check_beat_guide, guide_text
+from app.commands.generate import add_beat_guide_arg, check_beat_guide
 from midget.config import BEAT_GUIDE
 from midget.device import add_device_arg, cpu_times, steal_share
 from midget.errors import MidgetError
@@ -54,7 +54,8 @@ def _gpt(args) -> int:
     from midget.models.bench import bench_gpt
 
     bench_gpt(presets=args.presets, threads=args.threads, device=args.device, dancers=args.dancers,
-              guide=BEAT_GUIDE if args.beat_guide is None else args.beat_guide, precision=args.precision, compiled=args.compile, pose=args.pose,
+              guide=BEAT_GUIDE if args.beat_guide is None else args.beat_guide, precision=args.precision,
+              compiled=args.compile, pose=args.pose,
               beat_input=args.beat_input)
     return 0
 
@@ -119,8 +120,8 @@ def _live(args) -> int:
 
     bundle, what = _live_bundle(args)
     if args.beat_guide is None:
-        from midget.generate import bundle_beat_guide
-        args.beat_guide = bundle_beat_guide(bundle)
+        from midget.bundle import default_beat_guide
+        args.beat_guide = default_beat_guide(bundle.info)
     if args.compile:
         from midget.generate import warm_up
         for n in args.dancers:
@@ -165,11 +166,13 @@ def _show(args) -> int:
     """`bench live --window`: the real show, window open, for each number of dancers."""
     from app.bench_live import bench_show, display, song_source
     from app.live import LiveOptions
-    from midget.bundle import available
+    from midget.bundle import available, default_beat_guide, read_info
 
     spec = args.bundle or ("default" if "default" in available() else None)
     if spec is None:
         raise MidgetError("bench live --window needs a model: give --bundle (no shipped default found)")
+    if args.beat_guide is None:
+        args.beat_guide = default_beat_guide(read_info(spec))
     where = "its own process" if args.window_process else "the show's process"
     where += (f", nice {args.window_nice}" if args.window_process else "") + (
         ", frames yield to steps" if args.yield_to_steps else ", frames drawn during steps")
@@ -177,7 +180,7 @@ def _show(args) -> int:
         print(f"the show, window open (display {name}, drawn in {where}, cap {args.fps:g} fps, "
               f"LP_NUM_THREADS {args.gl_threads if args.gl_threads is not None else 'Mesa default'}): "
               f"{_song(args)} fed in real time, model {spec}{', steps compiled' if args.compile else ''}, "
-              f"{args.threads} thread(s), beat guide {guide_text(args.beat_guide)}, {args.seconds:g} s a row")
+              f"{args.threads} thread(s), beat guide {args.beat_guide}, {args.seconds:g} s a row")
         for n in args.dancers:
             opts = LiveOptions(input=args.input or "", bundle=spec, dancers=n, playback=False,
                                beat_guide=args.beat_guide, foot_lock=args.foot_lock, smooth=args.smooth,

@@ -103,19 +103,6 @@ def generate_from_bundle(spec: str, real, device="cpu", beat_guide: int | None =
                             beat_guide=beat_guide, foot_lock=foot_lock, smooth=smooth)
 
 
-def _bundle_beat_guide(spec: str) -> int:
-    """The beat guidance bundle `spec` dances with by default, from its bundle.json alone."""
-    import json
-
-    from midget.bundle import CONFIG_FILE, resolve
-    from midget.config import BEAT_GUIDE
-    try:
-        info = json.loads((resolve(spec) / CONFIG_FILE).read_text()).get("info", {})
-    except (OSError, ValueError, AttributeError):
-        return BEAT_GUIDE                             # load_bundle names what is wrong with it
-    return int(info.get("beat_guide", BEAT_GUIDE))
-
-
 def _generated(args, real, from_bundle: bool) -> dict:
     from midget.metrics.sources import load_motion_dir
 
@@ -200,7 +187,8 @@ def run(args) -> int:
     if args.baselines and not from_bundle:
         raise MidgetError(f"{args.generated}: --baselines needs a model bundle (its decoder makes the random-code row)")
     if from_bundle and args.beat_guide is None:     # the bundle's own, said in the table's footer
-        args.beat_guide = _bundle_beat_guide(args.generated)
+        from midget.bundle import default_beat_guide, read_info
+        args.beat_guide = default_beat_guide(read_info(args.generated))
     real = open_real(args.real, args.split, args.up, args.fps, progress=_progress("real"))
     generated = _generated(args, real, from_bundle)
     label = f"Generated ({Path(args.generated).name})"

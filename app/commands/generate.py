@@ -23,11 +23,6 @@ def add_beat_guide_arg(p) -> None:
                         f"frames; midget/smoothing.py; default {SMOOTH:g}; 0: off)")
 
 
-def guide_text(beat_guide: int | None) -> str:
-    """--beat-guide as a progress line says it."""
-    return "the model's own" if beat_guide is None else str(beat_guide)
-
-
 def check_beat_guide(args) -> None:
     if args.beat_guide is not None and not 0 <= args.beat_guide <= 256:
         raise MidgetError(f"--beat-guide must be 0 to 256, got {args.beat_guide}")
