@@ -555,14 +555,12 @@ def _set_manifest(d: Path, **fields) -> None:
 
 
 def _update_manifest(d: Path, result: dict) -> None:
+    """The outputs and the finishing time into the manifest; the session is no longer being written."""
+    _set_manifest(d, finished=_dt.datetime.now().astimezone().isoformat(timespec="seconds"), result=dict(result))
     try:
-        manifest = json.loads((d / MANIFEST).read_text())
-        manifest["finished"] = _dt.datetime.now().astimezone().isoformat(timespec="seconds")
-        manifest["result"] = {k: v for k, v in result.items()}
-        _write_json(d / MANIFEST, json.dumps(manifest, indent=2) + "\n")
         (d / LOCK).unlink(missing_ok=True)
-    except (OSError, ValueError) as exc:
-        raise MidgetError(f"{d / MANIFEST}: cannot update ({exc})") from None
+    except OSError as exc:
+        raise MidgetError(f"{d / LOCK}: cannot remove ({exc.strerror})") from None
 
 
 def _check_not_recording(d: Path) -> None:
