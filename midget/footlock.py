@@ -37,6 +37,13 @@ legs (hip, knee, ankle, toe of each side):
    the raw motion (zero extra speed at both ends): no pop.
 5. No foot below the floor: whenever the target ankle or toe would be under
    `floor + clearance`, planted or not, the target is lifted and solved.
+6. A free foot that travels over the floor steps. The decoder's feet relocate by gliding
+   within the floor band (docs/rig.md); a foot moving on the floor is a sliding foot. So a
+   free foot whose raw toe moves horizontally faster than `step_speed` travels (until it
+   slows below half of that) and, while it travels, is raised to `step_height` above the
+   floor (its raw height counts toward it), rising at most `step_rise` and coming down at
+   most `step_fall` (m/s). When it slows enough to plant, it lands where it is, at the height
+   it has, and the pin settles onto the floor as in 2. `step_height=0` turns steps off.
 
 A foot the lock leaves alone (free, not blending, above the floor) is returned bit for bit;
 the rest of the body always is.
@@ -156,6 +163,8 @@ class _Foot:
         self.since_release = release_frames       # frames since the last release; blending out while < release_len
         self.release_len = release_frames         # the last blend-out's length in frames
         self.fast = 0                             # consecutive planted frames the raw toe moved fast
+        self.lift = 0.0                           # the step's height added to a free foot (metres)
+        self.travelling = False                   # a free foot moving fast over the floor
         self.offset = [0.0, 0.0, 0.0]             # ankle: target - raw at the release
         self.offset_aa = [0.0, 0.0, 0.0]          # foot: axis-angle of raw^T target at the release (the
                                                   # foot vector's target - raw for joints)
@@ -177,11 +186,15 @@ class FootLock:
                  enter_speed: float = 0.5, exit_speed: float = 1.0, exit_frames: int = 2,
                  max_drift: float = 0.10, max_turn: float = 40.0, reach_tol: float = 0.01,
                  release_frames: int = 12, release_speed: float = 0.6, settle_speed: float = 0.1,
-                 hyperextend_tol: float = 0.05, soft: float = 0.02):
+                 hyperextend_tol: float = 0.05, soft: float = 0.02,
+                 step_height: float = 0.05, step_speed: float = 0.3, step_rise: float = 0.5,
+                 step_fall: float = 0.3):
         if exit_frames < 1:
             raise MidgetError(f"FootLock: exit_frames must be at least 1, got {exit_frames}")
         if release_frames < 1:
             raise MidgetError(f"FootLock: release_frames must be at least 1, got {release_frames}")
+        if step_height and (step_rise <= 0 or step_fall <= 0):
+            raise MidgetError("FootLock: a step needs positive step_rise and step_fall")
         if exit_height < enter_height or exit_speed < enter_speed or exit_vspeed < enter_vspeed:
             raise MidgetError("FootLock: an exit threshold is below its enter threshold (no hysteresis)")
         self.fps = float(fps)
@@ -197,6 +210,8 @@ class FootLock:
         self.settle = float(settle_speed) / self.fps
         self.hyperextend_tol = float(hyperextend_tol)
         self.soft = float(soft)
+        self.step_height, self.step_speed = float(step_height), float(step_speed)
+        self.step_rise, self.step_fall = float(step_rise) / self.fps, float(step_fall) / self.fps
         self.n = 0
         self.reset(dancers)
 
@@ -209,7 +224,7 @@ class FootLock:
         self.kind: str | None = None                 # "rotations" or "joints", fixed by the first call
         self.prev_toe: np.ndarray | None = None      # (N, 2, 3) the last raw toes
         self.feet = [[_Foot(self.release_frames) for _ in range(2)] for _ in range(self.n)]   # [dancer][left, right]
-        self.stats = {"contacts": 0, "releases": 0, "lifted": 0, "fast": 0, "drifted": 0, "turned": 0, "unreachable": 0}
+        self.stats = {"contacts": 0, "releases": 0, "steps": 0, "lifted": 0, "fast": 0, "drifted": 0, "turned": 0, "unreachable": 0}
         self.planted: np.ndarray | None = None       # (N, T, 2) the last call's planted feet (left, right)
         self.blend: np.ndarray | None = None         # (N, T, 2) its blend-out weights (0: none)
 
@@ -295,6 +310,10 @@ class FootLock:
         weight = [[[0.0, 0.0] for _ in range(t_len)] for _ in range(n)]
         offset = [[[zero3, zero3] for _ in range(t_len)] for _ in range(n)]
         offset_aa = [[[zero3, zero3] for _ in range(t_len)] for _ in range(n)]
+        lift_out = [[[0.0, 0.0] for _ in range(t_len)] for _ in range(n)]
+        hspeed_l, height_l = hspeed.tolist(), height.tolist()
+        step_height, step_speed = self.step_height, self.step_speed
+        step_rise, step_fall = self.step_rise, self.step_fall
         K, settle, drift2_max, cos_turn = self.release_frames, self.settle, self.max_drift ** 2, self.cos_turn
         exit_frames, step_max = self.exit_frames, self.release_speed / self.fps
         foot_len = np.linalg.norm(_OFF_TOE, axis=-1).tolist()
@@ -341,9 +360,20 @@ class FootLock:
                     if not f.planted and f.since_release >= f.release_len and can_enter[i][t][s]:
                         stats["contacts"] += 1
                         pa, r, g = list(pin_l[i][t][s]), rel_l[i][t][s], foot_l[i][t][s]
+                        pa[1] += f.lift                                # a step lands where it is, then settles
                         f.pin_ankle, f.pin_toe = pa, [pa[0] + r[0], pa[1] + r[1], pa[2] + r[2]]
                         f.pin_foot = list(g)
-                        f.planted, f.fast = True, 0
+                        f.planted, f.fast, f.lift, f.travelling = True, 0, 0.0, False
+                    if not f.planted and step_height:                  # a free foot that travels low steps
+                        sp = hspeed_l[i][t][s]
+                        if sp > step_speed:
+                            stats["steps"] += not f.travelling
+                            f.travelling = True
+                        elif sp < 0.5 * step_speed:
+                            f.travelling = False
+                        need = max(0.0, step_height - height_l[i][t][s]) if f.travelling else 0.0
+                        f.lift += min(max(need - f.lift, -step_fall), step_rise)
+                        lift_out[i][t][s] = f.lift
                     if f.planted:
                         planted[i][t][s] = True
                         pin_ankle[i][t][s] = list(f.pin_ankle)
@@ -355,18 +385,19 @@ class FootLock:
         self.prev_toe = toe[:, -1].copy()
         shape = (n, t_len, 2) + ((3, 3) if rot else (3,))
         return (np.array(planted), np.array(pin_ankle), np.array(pin_foot).reshape(shape),
-                np.array(weight), np.array(offset), np.array(offset_aa))
+                np.array(weight), np.array(offset), np.array(offset_aa), np.array(lift_out))
 
     # ------------------------------------------------------------------ targets and IK, every frame at once
 
     def _solve(self, joints, rotations, hip, knee, ankle, foot, hinge, chain, plan):
-        planted, pin_ankle, pin_foot, weight, offset, offset_aa = plan
+        planted, pin_ankle, pin_foot, weight, offset, offset_aa, step = plan
         self.planted, self.blend = planted, weight
         rot = rotations is not None
         ground = self.floor + self.clearance
         blending = weight > 0.0
         # targets: the pin, or raw plus the fading release offset
         target = np.where(planted[..., None], pin_ankle, ankle + weight[..., None] * offset)   # (N, T, 2, 3)
+        target[..., UP] += step                                   # a travelling foot's step (0 when planted)
         if rot:
             foot_t = np.where(planted[..., None, None], pin_foot, foot)
             if blending.any():
@@ -379,7 +410,7 @@ class FootLock:
         # never below the floor
         lift = np.maximum(0.0, ground - np.minimum(target[..., UP], target[..., UP] + toe_rel[..., UP]))
         target[..., UP] += lift
-        active = planted | blending | (lift > 0.0)                                # (N, T, 2)
+        active = planted | blending | (lift > 0.0) | (step > 0.0)                 # (N, T, 2)
         if not active.any():
             return joints, rotations
         sel = np.nonzero(active)

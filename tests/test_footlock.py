@@ -170,7 +170,7 @@ def test_release_is_blended_with_a_bounded_step(with_rotations):
     t_len = 120
     root = np.stack([0.3 * np.arange(t_len) / FPS, np.zeros(t_len)], -1)
     j, r = motion(root)
-    lock = FootLock(1)
+    lock = FootLock(1, step_height=0.0)           # the release alone (a step adds its own rise)
     out, _ = chunked(lock, j, r if with_rotations else None)
     assert lock.stats["drifted"] >= 2 and lock.stats["contacts"] >= 4     # both feet, twice or more
     bound = lock.release_speed / FPS
@@ -188,7 +188,7 @@ def test_a_pin_out_of_reach_is_approached_softly_then_let_go():
     t_len = 90
     root = np.stack([0.4 * np.arange(t_len) / FPS, np.zeros(t_len)], -1)
     j, r = motion(root, aa=leg_pose(-0.1, 0.2))
-    lock = FootLock(1, max_drift=1.0, max_turn=90.0)
+    lock = FootLock(1, max_drift=1.0, max_turn=90.0, step_height=0.0)
     out, out_r = chunked(lock, j, r)
     assert lock.stats["unreachable"] >= 2
     bound = lock.release_speed / FPS
@@ -212,6 +212,35 @@ def test_release_when_the_foot_lifts_is_smooth():
     added = leg_steps(out, 0) - leg_steps(mix_j, 0)
     assert added[:, 1:].max() <= lock.release_speed / FPS + 1e-4
     assert np.array_equal(out[0, -10:, [KNEES[0], ANKLES[0], TOES[0]]], mix_j[0, -10:, [KNEES[0], ANKLES[0], TOES[0]]])
+
+
+@pytest.mark.parametrize("with_rotations", [True, False])
+def test_a_foot_gliding_over_the_floor_steps_then_lands(with_rotations):
+    # the body glides 0.6 m/s with its toes on the floor for 72 frames, then stands: each foot
+    # lets go of its pin, rises at most step_rise a frame to step_height (5 cm) and travels
+    # there, then lands where it is when the body stops and settles onto the floor
+    t_len, go = 144, 72
+    x = 0.6 * np.minimum(np.arange(t_len), go) / FPS
+    j, r = motion(np.stack([x, np.zeros(t_len)], -1))
+    lock = FootLock(1)
+    out, out_r = chunked(lock, j, r if with_rotations else None)
+    assert lock.stats["steps"] == 2 and lock.stats["contacts"] == 4      # planted, stepped, landed
+    toes = out[0][:, list(TOES)]                                          # (T, 2, 3)
+    assert np.abs(toes[40:go, :, 1] - lock.step_height).max() < 1e-5      # travelling 5 cm up
+    rise = np.diff(toes[:go, :, 1], axis=0)
+    assert rise[:, 1].max() <= lock.step_rise + 1e-6                      # up at most 0.5 m/s (the
+    assert rise[:, 0].max() <= lock.step_rise + lock.release_speed / FPS  # left one also blends out its settling)
+    assert ph.foot_sliding(j[0]).speed > 0.3 and ph.foot_sliding(out[0]).speed < 0.01
+    landed = toes[go + 1:]
+    assert np.abs(landed - landed[:1])[..., [0, 2]].max() < 1e-6          # lands where it is
+    assert np.all(np.diff(landed[..., 1], axis=0) <= 1e-7)                # and settles
+    assert np.abs(toes[-1, :, 1]).max() < 1e-6                            # onto the floor
+    assert np.array_equal(out[0][:, 0], j[0][:, 0])                       # the body is the model's
+    if with_rotations:
+        assert np.abs(fk_of(out, out_r) - out).max() < 1e-5
+    # step_height 0: no steps, the toes stay on the floor
+    flat, _ = chunked(FootLock(1, step_height=0.0), j, r if with_rotations else None)
+    assert np.abs(flat[0][:, list(TOES), 1]).max() < 0.01
 
 
 def test_hysteresis_no_flicker():
