@@ -10,12 +10,16 @@ and move between them:
 
     speed[f]  = mean_j |p[f, j] - p[f - 1, j]|         (metres per frame, f in the chunk)
     near[f]   = max_b exp(-(f - b)^2 / (2 sigma^2))     (b: the beats around the chunk)
-    score     = sum_f speed[f] (1 - (1 + NEAR_PENALTY) near[f])
+    shake[f]  = mean_j |p[f, j] - 3 p[f - 1, j] + 3 p[f - 2, j] - p[f - 3, j]|
+    score     = sum_f speed[f] (1 - (1 + NEAR_PENALTY) near[f]) - JERK_PENALTY shake[f]
 
 so a frame far from every beat adds its speed and a frame on a beat subtracts
 NEAR_PENALTY times its speed. Without beats nearby the score prefers the pair that moves
-most, which keeps the contrast between beats and the moves between them. Ties keep the
-first draw.
+most, which keeps the contrast between beats and the moves between them. The jerk term
+(the third difference, over the chunk and the three frames before it) keeps the choice
+from buying that contrast with sudden starts and stops: without it the guided dance shook
+almost twice as much as the plain one (README, "The default model"). Ties keep the first
+draw.
 
 The beats come from the causal frontend: its beat flags so far (`BeatClock.note`) and,
 beyond the audio heard, the next beats one period apart from the last flag (the tempo
@@ -37,6 +41,7 @@ from midget.config import BEAT_GUIDE, CODE_FRAMES  # noqa: F401  (BEAT_GUIDE: th
 
 SIGMA = 4.0            # frames: how far from a beat a frame counts as on it
 NEAR_PENALTY = 3.0     # a frame on a beat costs this many times its speed
+JERK_PENALTY = 1.5     # and each frame's jerk (third difference) this many times its size
 REACH = 12             # frames: beats this far outside a chunk still shape its score
 CURRENT = 1.5          # periods: flags older than this stop the prediction
 LONGEST_PERIOD = 120   # frames: a period longer than any the frontend reports (30 BPM)
@@ -135,26 +140,33 @@ def beat_inputs(feats: np.ndarray, cfg: FeatureConfig, lookahead: int) -> np.nda
     return np.stack(rows) if rows else np.zeros((0, BEAT_INPUTS), np.float32)
 
 
-def chunk_scores(last: np.ndarray, chunks: np.ndarray, near: np.ndarray,
-                 penalty: float = NEAR_PENALTY) -> np.ndarray:
-    """Scores of candidate chunks: last (N, 24, 3) the frame before them, chunks (N, K, F, 24, 3),
+def chunk_scores(recent: np.ndarray, chunks: np.ndarray, near: np.ndarray,
+                 penalty: float = NEAR_PENALTY, jerk: float = JERK_PENALTY) -> np.ndarray:
+    """Scores of candidate chunks: recent (N, H, 24, 3) the newest H >= 1 frames before them
+    (oldest first; fewer than 3 are extended by holding the oldest), chunks (N, K, F, 24, 3),
     near (F,) -> (N, K)."""
-    x = np.concatenate([np.repeat(last[:, None, None], chunks.shape[1], 1), chunks], 2)  # (N, K, F+1, 24, 3)
-    speed = np.linalg.norm(np.diff(x, axis=2), axis=-1).mean(-1)                          # (N, K, F)
-    return (speed * (1.0 - (1.0 + penalty) * near)).sum(-1)
+    n, k = chunks.shape[:2]
+    hist = recent[:, -3:]
+    hist = np.concatenate([np.repeat(hist[:, :1], 3 - hist.shape[1], 1), hist], 1)         # (N, 3, 24, 3)
+    x = np.concatenate([np.broadcast_to(hist[:, None], (n, k) + hist.shape[1:]), chunks], 2)  # (N, K, F+3, 24, 3)
+    speed = np.linalg.norm(np.diff(x[:, :, 2:], axis=2), axis=-1).mean(-1)                 # (N, K, F)
+    third = x[:, :, 3:] - 3.0 * x[:, :, 2:-1] + 3.0 * x[:, :, 1:-2] - x[:, :, :-3]          # (N, K, F, 24, 3)
+    shake = np.linalg.norm(third, axis=-1).mean(-1)                                       # (N, K, F)
+    return (speed * (1.0 - (1.0 + penalty) * near)).sum(-1) - jerk * shake.sum(-1)
 
 
-def guided_decode(vqvae, state, up: torch.Tensor, down: torch.Tensor | None, last: np.ndarray,
+def guided_decode(vqvae, state, up: torch.Tensor, down: torch.Tensor | None, recent: np.ndarray,
                   near: np.ndarray):
     """Decode K drawn code pairs per stream in one batch and keep each stream's best.
 
     up, down (N, K) codes (down None with one codebook), `state` the decoder state of the N
-    streams, `last` (N, 24, 3) their newest frames, `near` (8,) the chunk's closeness to the
-    beats. Returns (the chosen streams' decoder state, their joints (N, 8, 24, 3), best (N,))."""
+    streams, `recent` (N, H, 24, 3) their newest frames (H = 3 for the jerk term), `near` (8,)
+    the chunk's closeness to the beats. Returns (the chosen streams' decoder state, their
+    joints (N, 8, 24, 3), best (N,))."""
     n, k = up.shape
     frames, cand = vqvae.decode_step(state.repeat(k), up.reshape(-1),
                                      None if down is None else down.reshape(-1))   # (N K, 8, 24, 3)
     frames = frames.float().cpu().numpy().reshape(n, k, *frames.shape[1:])        # (N, K, 8, 24, 3)
-    best = chunk_scores(last, frames, near).argmax(1)                              # (N,)
+    best = chunk_scores(recent, frames, near).argmax(1)                              # (N,)
     rows = torch.as_tensor(np.arange(n) * k + best, device=up.device)
     return cand.select(rows), frames[np.arange(n), best], best

@@ -204,7 +204,7 @@ class DanceSession:
         up, down = b.vqvae.encode_joints(seed_pose)                   # (1, 1) codes, or (1, 1, P) pose chunks
         self.prev_up = up[:, 0].expand(n, *up.shape[2:]).clone()      # (N,) or (N, P)
         self.prev_down = None if down is None else down[:, 0].expand(n, *down.shape[2:]).clone()
-        self.last_pose = np.repeat(self.seed_joints[-1:], n, 0)     # (N, 24, 3) the newest frame decoded
+        self.recent = np.repeat(self.seed_joints[None, -1:], n, 0)   # (N, H <= 3, 24, 3) the newest frames decoded
         if self.smoother is not None:
             self.smoother.reset(dancers=n)
         if self.footlock is not None:
@@ -240,7 +240,7 @@ class DanceSession:
     def _chunk(self, joints: np.ndarray, up: torch.Tensor, down: torch.Tensor | None) -> PoseChunk:
         rot = self.dec_state.rotations                                    # (N, 8, 24, 3, 3) or None
         rot = None if rot is None else rot.float().cpu().numpy()
-        self.last_pose = joints[:, -1]        # the model's own motion: the guidance scores from it
+        self.recent = np.concatenate([self.recent, joints], 1)[:, -3:]   # the model's own motion: guidance scores from it
         if self.smoother is not None:         # what leaves the session: smoothed, then planted feet pinned
             joints, rot = self.smoother(joints, rot)
         if self.footlock is not None:
@@ -258,7 +258,7 @@ class DanceSession:
         f0 = self.next_chunk * CODE_FRAMES
         heard = (self.next_chunk + self.lookahead) * CODE_FRAMES   # the frames its music token covers
         beats = self.clock.around(f0 - REACH, f0 + CODE_FRAMES + REACH, heard)
-        self.dec_state, joints, best = guided_decode(self.bundle.vqvae, self.dec_state, up, down, self.last_pose,
+        self.dec_state, joints, best = guided_decode(self.bundle.vqvae, self.dec_state, up, down, self.recent,
                                                      near_beats(f0 + np.arange(CODE_FRAMES), beats))
         pick = torch.as_tensor(best, device=up.device)[:, None]                          # (N, 1)
         return self._chunk(joints, up.gather(1, pick)[:, 0],
