@@ -60,6 +60,7 @@ default-model: setup
 	  --seed 0 --steps 1000 --lookahead 0 --code-noise 0.15 --beat-input --beat-tracker pll \
 	  --out $(DEFAULT_RUN)/gpt
 	rm -rf midget/weights/default && cp -r $(DEFAULT_RUN)/gpt/bundle midget/weights/default
+	$(VENV)/bin/python -c "from midget.bundle import update_info; update_info('midget/weights/default', guide_jerk=1.5)"
 	$(VENV)/bin/midget selfcheck --record          # what it generates on this machine: `midget selfcheck` compares
 	$(VENV)/bin/python -c "from midget.bundle import load_bundle; load_bundle('default'); print('installed midget/weights/default')"
 
@@ -76,7 +77,7 @@ ballroom-model: setup
 	  --seed 0 --steps 1000 --lookahead 0 --code-noise 0.15 --beat-input --beat-tracker pll --styles \
 	  --out $(BALLROOM_RUN)/gpt
 	rm -rf midget/weights/ballroom && cp -r $(BALLROOM_RUN)/gpt/bundle midget/weights/ballroom
-	$(VENV)/bin/python -c "from midget.bundle import update_info, load_bundle; update_info('midget/weights/ballroom', beat_guide=0); load_bundle('ballroom'); print('installed midget/weights/ballroom')"
+	$(VENV)/bin/python -c "from midget.bundle import update_info, load_bundle; update_info('midget/weights/ballroom', beat_guide=0, guide_jerk=1.5); load_bundle('ballroom'); print('installed midget/weights/ballroom')"
 
 bench: setup
 	$(VENV)/bin/midget bench all

@@ -18,8 +18,11 @@ NEAR_PENALTY times its speed. Without beats nearby the score prefers the pair th
 most, which keeps the contrast between beats and the moves between them. The jerk term
 (the third difference, over the chunk and the three frames before it) keeps the choice
 from buying that contrast with sudden starts and stops: without it the guided dance shook
-almost twice as much as the plain one (README, "The default model"). Ties keep the first
-draw.
+almost twice as much as the plain one (README, "The default model"). The penalty is the
+bundle's (its info's "guide_jerk": 1.5 for the shipped models); a bundle without one scores
+without the term, since a model whose motion shakes a lot anyway is steered by it to its
+stillest draws, which mark no beats (a tiny model trained for 700 steps: BA 0.535 without
+it, 0.183 at 1.5). Ties keep the first draw.
 
 The beats come from the causal frontend: its beat flags so far (`BeatClock.note`) and,
 beyond the audio heard, the next beats one period apart from the last flag (the tempo
@@ -41,7 +44,8 @@ from midget.config import BEAT_GUIDE, CODE_FRAMES  # noqa: F401  (BEAT_GUIDE: th
 
 SIGMA = 4.0            # frames: how far from a beat a frame counts as on it
 NEAR_PENALTY = 3.0     # a frame on a beat costs this many times its speed
-JERK_PENALTY = 1.5     # and each frame's jerk (third difference) this many times its size
+JERK_PENALTY = 0.0     # and each frame's jerk (third difference) this many times its size, unless
+                       # the bundle records its own (info "guide_jerk", midget.bundle.guide_jerk)
 REACH = 12             # frames: beats this far outside a chunk still shape its score
 CURRENT = 1.5          # periods: flags older than this stop the prediction
 LONGEST_PERIOD = 120   # frames: a period longer than any the frontend reports (30 BPM)
@@ -156,17 +160,17 @@ def chunk_scores(recent: np.ndarray, chunks: np.ndarray, near: np.ndarray,
 
 
 def guided_decode(vqvae, state, up: torch.Tensor, down: torch.Tensor | None, recent: np.ndarray,
-                  near: np.ndarray):
+                  near: np.ndarray, jerk: float = JERK_PENALTY):
     """Decode K drawn code pairs per stream in one batch and keep each stream's best.
 
     up, down (N, K) codes (down None with one codebook), `state` the decoder state of the N
     streams, `recent` (N, H, 24, 3) their newest frames (H = 3 for the jerk term), `near` (8,)
-    the chunk's closeness to the beats. Returns (the chosen streams' decoder state, their
+    the chunk's closeness to the beats, `jerk` the score's jerk penalty. Returns (the chosen streams' decoder state, their
     joints (N, 8, 24, 3), best (N,))."""
     n, k = up.shape
     frames, cand = vqvae.decode_step(state.repeat(k), up.reshape(-1),
                                      None if down is None else down.reshape(-1))   # (N K, 8, 24, 3)
     frames = frames.float().cpu().numpy().reshape(n, k, *frames.shape[1:])        # (N, K, 8, 24, 3)
-    best = chunk_scores(recent, frames, near).argmax(1)                              # (N,)
+    best = chunk_scores(recent, frames, near, jerk=jerk).argmax(1)                              # (N,)
     rows = torch.as_tensor(np.arange(n) * k + best, device=up.device)
     return cand.select(rows), frames[np.arange(n), best], best

@@ -211,6 +211,14 @@ def default_beat_guide(info: dict) -> int:
     return int(info.get("beat_guide", BEAT_GUIDE))
 
 
+def guide_jerk(info: dict) -> float:
+    """The jerk penalty of a bundle's beat guidance (midget.beatguide.chunk_scores): its info's
+    "guide_jerk", else JERK_PENALTY (no jerk term)."""
+    from midget.beatguide import JERK_PENALTY
+
+    return float(info.get("guide_jerk", JERK_PENALTY))
+
+
 def read_info(name_or_path) -> dict:
     """A bundle's info from its bundle.json alone (no weights read)."""
     path = resolve(name_or_path) / CONFIG_FILE

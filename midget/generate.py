@@ -66,7 +66,7 @@ import torch
 from midget import skeleton as sk
 from midget.audio.features import MusicFrontend
 from midget.beatguide import REACH, BeatClock, chunk_beat_input, guided_decode, near_beats
-from midget.bundle import Bundle, default_beat_guide
+from midget.bundle import Bundle, default_beat_guide, guide_jerk
 from midget.config import CODE_FRAMES
 from midget.errors import MidgetError
 from midget.footlock import FootLock
@@ -117,6 +117,7 @@ class DanceSession:
             raise MidgetError(f"bundle {bundle.name} was trained with lookahead_codes="
                               f"{bundle.cfg.gpt.lookahead_codes}; lookahead {lookahead} needs a bundle trained for it")
         self.bundle = bundle
+        self.guide_jerk = guide_jerk(bundle.info)     # the guidance's jerk penalty (midget.beatguide)
         self.n = dancers
         self.seed = seed
         self.temperature, self.top_k = float(temperature), top_k
@@ -259,7 +260,7 @@ class DanceSession:
         heard = (self.next_chunk + self.lookahead) * CODE_FRAMES   # the frames its music token covers
         beats = self.clock.around(f0 - REACH, f0 + CODE_FRAMES + REACH, heard)
         self.dec_state, joints, best = guided_decode(self.bundle.vqvae, self.dec_state, up, down, self.recent,
-                                                     near_beats(f0 + np.arange(CODE_FRAMES), beats))
+                                                     near_beats(f0 + np.arange(CODE_FRAMES), beats), self.guide_jerk)
         pick = torch.as_tensor(best, device=up.device)[:, None]                          # (N, 1)
         return self._chunk(joints, up.gather(1, pick)[:, 0],
                            None if down is None else down.gather(1, pick)[:, 0])

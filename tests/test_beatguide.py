@@ -6,7 +6,7 @@ import pytest
 from midget.audio.features import BEAT_FLAG, FeatureConfig, column, feature_dim
 from midget.audio.signals import click_track
 from midget.beatguide import SIGMA, BeatClock, chunk_scores, near_beats
-from midget.generate import generate
+from midget.generate import DanceSession, generate
 from midget.metrics.beats import beat_align_score, motion_beats
 from conftest import tiny_bundle
 
@@ -87,13 +87,12 @@ def test_chunk_score_jerk_term_by_hand():
 
 def test_guidance_puts_the_pauses_of_a_dance_on_the_clicks():
     """Random tiny weights, a 120 BPM click track: with 8 draws a step the dance's kinetic
-    beats land nearer the clicks than plain sampling's, for every seed tried (by 0.08-0.30
-    BA with the jerk term, whose smoothness the random decoder's shaking motion makes costly)."""
+    beats land nearer the clicks than plain sampling's, for every seed tried (a bundle that
+    records no jerk penalty is scored without the jerk term)."""
     sr = 44100
     audio, times = click_track(120, 12.0, sr)
     beats = np.round(times * 60)
     bundle = tiny_bundle()
-    gains = []
     for seed in range(3):
         # the decoder's own motion, which guidance scores (the foot lock reshapes random legs,
         # the smoothing delays the pauses)
@@ -102,6 +101,14 @@ def test_guidance_puts_the_pauses_of_a_dance_on_the_clicks():
         ba_plain = beat_align_score(beats, motion_beats(plain))
         ba_guided = beat_align_score(beats, motion_beats(guided))
         print(f"seed {seed}: BA plain {ba_plain:.3f}, guided {ba_guided:.3f}")
-        assert ba_guided > ba_plain + 0.05
-        gains.append(ba_guided - ba_plain)
-    assert np.mean(gains) > 0.1
+        assert ba_guided > ba_plain + 0.1
+
+
+def test_the_jerk_penalty_is_the_bundles():
+    """The shipped models record theirs; a bundle without one scores without the term."""
+    from midget.bundle import guide_jerk, read_info
+
+    assert guide_jerk(read_info("default")) == 1.5
+    assert guide_jerk(read_info("ballroom")) == 1.5
+    assert guide_jerk({}) == 0.0
+    assert DanceSession(tiny_bundle(), beat_guide=2).guide_jerk == 0.0
