@@ -65,6 +65,9 @@ class VQVAEConfig:
     beta: float = 0.02         # commitment weight
     dead_code_threshold: float = 1.0  # EMA cluster size below which a code is restarted
     causal: bool = True        # left-padded decoder (and encoder): live presets
+    encoder_lookahead: bool = False  # the encoder's padding symmetric even when causal: it sees the
+                               # frames after its chunk too (it makes training targets and seeds,
+                               # never runs live); the decoder stays causal
     w_vel: float = 1.0         # reconstruction weights: positions + velocity + acceleration
     w_acc: float = 1.0
     rec_loss: str = "l1"       # "l1" (the reference code) or "l2" (the paper's notation)

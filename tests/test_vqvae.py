@@ -141,6 +141,24 @@ def test_causal_decoder_and_encoder_do_not_look_ahead():
         nc.decoder_state(1)
 
 
+def test_encoder_lookahead_sees_later_frames_and_the_decoder_still_streams():
+    """vqvae.encoder_lookahead: code 5 (frames 40-47) changes when frames 48 on change; the
+    decoder is the causal one (codes 6.. leave frames 0-47 alone) and streams."""
+    vq = seeded_model(tiny_cfg(encoder_lookahead=True))
+    x = torch.randn(1, 80, 72)
+    x2 = x.clone()
+    x2[:, 48:] += 1.0
+    e, e2 = vq.up.encode_continuous(x[..., :45]), vq.up.encode_continuous(x2[..., :45])
+    assert not torch.equal(e[:, 5], e2[:, 5])
+    assert torch.equal(e[:, 0], e2[:, 0])  # the receptive field is finite
+    g = torch.Generator().manual_seed(0)
+    cu, cd = torch.randint(32, (2, 10), generator=g), torch.randint(32, (2, 10), generator=g)
+    cu2, cd2 = cu.clone(), cd.clone()
+    cu2[:, 6:], cd2[:, 6:] = (cu[:, 6:] + 1) % 32, (cd[:, 6:] + 1) % 32
+    assert torch.equal(vq.decode(cu, cd)[:, :48], vq.decode(cu2, cd2)[:, :48])
+    vq.decoder_state(1)
+
+
 @pytest.mark.parametrize("name", ["tiny", "small"])
 def test_streaming_decode_equals_full_decode(name):
     """The streaming step (convolutions as matrix products over the taps) against the full

@@ -72,6 +72,9 @@ def _stage1(p: argparse.ArgumentParser) -> None:
                         "(root + joint rotations on SMPL's skeleton, bones of constant length)")
     p.add_argument("--contact-weight", type=float, default=None, metavar="W",
                    help="weight of the foot-contact loss (speed of the feet the data plants; default 0)")
+    p.add_argument("--encoder-lookahead", action="store_true", default=None,
+                   help="the encoder also sees the frames after each chunk (it only makes training "
+                        "targets and seeds; the decoder stays causal, so live is unchanged)")
 
 
 def _stage2(p: argparse.ArgumentParser) -> None:
@@ -115,7 +118,8 @@ def run_vqvae(args) -> int:
     result = train_vqvae(args.preset, args.data, args.out, steps=args.steps, batch=args.batch,
                          device=args.device, resume=args.resume, cache_dir=args.cache,
                          augment=not args.no_augment, seed=args.seed, progress=not args.no_progress,
-                         compile_model=args.compile, pose=args.pose, contact_weight=args.contact_weight)
+                         compile_model=args.compile, pose=args.pose, contact_weight=args.contact_weight,
+                         encoder_lookahead=args.encoder_lookahead)
     if "mpjpe_mm" in result:
         print(f"step {result['step']}: val MPJPE {result['mpjpe_mm']:.1f} mm "
               f"(world {result['mpjpe_world_mm']:.1f} mm); model {result['weights']}")
@@ -151,7 +155,7 @@ def run_all(args) -> int:
                         device=args.device, resume=args.resume and (vq_dir / "checkpoints").is_dir(),
                         cache_dir=args.cache, augment=not args.no_augment, seed=args.seed,
                         progress=not args.no_progress, compile_model=args.compile, pose=args.pose,
-                        contact_weight=args.contact_weight)
+                        contact_weight=args.contact_weight, encoder_lookahead=args.encoder_lookahead)
         print(f"stage 1: val MPJPE {r.get('mpjpe_mm', float('nan')):.1f} mm")
     gpt_dir = out / "gpt"
     r = train_gpt(vq_dir, args.data, gpt_dir, lookahead=args.lookahead, steps=args.steps, batch=args.batch,

@@ -127,7 +127,7 @@ class Encoder(nn.Module):
 
     def __init__(self, c_in: int, cfg: VQVAEConfig):
         super().__init__()
-        w, c = cfg.width, cfg.causal
+        w, c = cfg.width, cfg.causal and not cfg.encoder_lookahead
         self.conv_in = TemporalConv(c_in, w, 3, causal=c)
         self.stages = nn.ModuleList(
             nn.ModuleDict({"down": TemporalConv(w, w, 4, stride=2, causal=c),

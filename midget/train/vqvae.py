@@ -52,10 +52,11 @@ class Run:
 def build(preset_name: str, data: str, out, steps: int | None = None, batch: int | None = None,
           device: str = "cpu", resume: bool = False, cache_dir=None, augment: bool = True,
           seed: int | None = None, ablation: AblationConfig | None = None, compile_model: bool = False,
-          pose: str | None = None, contact_weight: float | None = None) -> Run:
+          pose: str | None = None, contact_weight: float | None = None,
+          encoder_lookahead: bool | None = None) -> Run:
     cfg = preset(preset_name)
     tc = L.dataclass_replace(cfg.vqvae_train, steps=steps, batch=batch, seed=seed)
-    vc = L.dataclass_replace(cfg.vqvae, pose=pose, w_contact=contact_weight)
+    vc = L.dataclass_replace(cfg.vqvae, pose=pose, w_contact=contact_weight, encoder_lookahead=encoder_lookahead)
     cfg = L.dataclass_replace(cfg, vqvae=vc, vqvae_train=tc, ablation=ablation)
     if not cfg.ablation.vqvae:
         raise MidgetError("ablation vqvae=False: there is no VQ-VAE to train (stage 2 runs without one)")
@@ -184,12 +185,14 @@ def train_vqvae(preset_name: str, data: str, out, steps: int | None = None, batc
                 device: str = "cpu", resume: bool = False, cache_dir=None, augment: bool = True,
                 seed: int | None = None, progress: bool = True,
                 ablation: AblationConfig | None = None, compile_model: bool = False,
-                pose: str | None = None, contact_weight: float | None = None) -> dict:
+                pose: str | None = None, contact_weight: float | None = None,
+                encoder_lookahead: bool | None = None) -> dict:
     """Train (or resume) a VQ-VAE run; returns the last validation metrics and paths.
     `ablation` (default: all switches on) is stored in vqvae.json for stage 2; `pose` and
-    `contact_weight` set the preset's ``vqvae.pose`` and ``vqvae.w_contact``."""
+    `contact_weight` set the preset's ``vqvae.pose`` and ``vqvae.w_contact``, `encoder_lookahead`
+    its ``vqvae.encoder_lookahead``."""
     run = build(preset_name, data, out, steps, batch, device, resume, cache_dir, augment, seed, ablation,
-                compile_model, pose, contact_weight)
+                compile_model, pose, contact_weight, encoder_lookahead)
     try:
         metrics = loop(run, progress)
         weights = export(run)
