@@ -76,6 +76,8 @@ class VQVAEConfig:
                                # (root + local 6D rotations, forward kinematics on SMPL's skeleton)
     w_rot: float = 1.0         # "rotations": weight of the L1 on the 6D rotations (data with rotations)
     w_contact: float = 0.0     # weight of the foot-contact loss (speed of the planted feet, m/s)
+    w_timing: float = 0.0      # weight of the timing term: the decoded motion's dance-beat
+                               # probability (losses.dance_beat_probability) against the real one's
 
 
 @dataclass(frozen=True)

@@ -153,3 +153,12 @@ def beat_align_loss(joints: torch.Tensor, music_beats: torch.Tensor, sigma2: flo
     """
     bd = dance_beat_probability(joints, sigma2)
     return F.mse_loss(bd, music_beats[:, : bd.shape[1]])
+
+
+def timing_loss(joints: torch.Tensor, target: torch.Tensor, sigma2: float = BEAT_SIGMA2) -> torch.Tensor:
+    """Stage 1's timing term: mean square between the dance-beat probabilities (Eq. 8) of
+    reconstructed joints (B, T, 24, 3) and of the real ones, so the decoder's pauses fall
+    on the frames where the dancer's do."""
+    with torch.no_grad():
+        want = dance_beat_probability(target.float(), sigma2)                  # (B, T)
+    return F.mse_loss(dance_beat_probability(joints.float(), sigma2), want)

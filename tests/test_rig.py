@@ -218,6 +218,30 @@ def test_contact_loss_is_the_mean_speed_of_planted_feet():
     assert losses.foot_contact_loss(pred, labels).item() == pytest.approx(0.6 * 2 / 4, abs=1e-4)
 
 
+def test_timing_loss_counts_the_frames_where_one_motion_pauses_and_the_other_moves():
+    """The whole body moves 1 cm a frame and pauses for 4 steps: from frame 20 in one motion,
+    from frame 30 in the other. Each has 4 still frames of 60 (mean speed 56/60 cm a frame), so
+    a moving frame's dance-beat probability is exp(-(60/56) / 0.5) and a still one's 1; the two
+    differ on 8 frames."""
+    t = 60
+
+    def pausing(start):
+        step = torch.full((t - 1,), 0.01, dtype=torch.float64)
+        step[start:start + 4] = 0.0
+        x = torch.cat([torch.zeros(1, dtype=torch.float64), step.cumsum(0)])
+        j = _standing(t)
+        j[..., 0] += x[:, None]
+        return j[None]
+
+    a, b = pausing(20), pausing(30).requires_grad_(True)
+    assert losses.timing_loss(a, a).item() == pytest.approx(0.0, abs=1e-12)
+    want = 8 * (1 - math.exp(-(60 / 56) / losses.BEAT_SIGMA2)) ** 2 / t
+    got = losses.timing_loss(b, a)
+    assert got.item() == pytest.approx(want, rel=1e-5)
+    got.backward()
+    assert b.grad is not None and b.grad.abs().sum() > 0
+
+
 # ----------------------------------------------------------------------------- training
 
 def _smooth_motion(g: torch.Generator, frames: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -1,6 +1,7 @@
 """`midget data synth`: write the built-in synthetic corpus (AIST++ layout);
 `midget data import-bvh`: import real motion capture as a corpus with music on its tempo map;
-`midget data import-dwm`: import Dance with Melody (real dance with its music) as a corpus."""
+`midget data import-dwm`: import Dance with Melody (real dance with its music) as a corpus;
+`midget data distill`: a model's own beat-guided dances as a corpus to fine-tune its GPT on."""
 
 import time
 
@@ -57,6 +58,28 @@ def register(sub) -> None:
     w.add_argument("--out", required=True, help="output corpus directory (new, empty or an earlier import)")
     w.add_argument("--quiet", action="store_true", help="no progress bar")
     w.set_defaults(func=run_import_dwm)
+    d = dsub.add_parser(
+        "distill", help="a model's own beat-guided dances, as a corpus to fine-tune its GPT on",
+        description="For every train dance of SOURCE, the bundle dances to the same song with beat "
+        "guidance (--draws draws a step, seed SEED + k for the k-th dance) and the decoder's own "
+        "motion (no foot lock, no smoothing) is written as a dance of OUT, an AIST++-layout corpus "
+        "whose train split is these dances (and SOURCE's own train dances unless --no-real) and whose "
+        "val and test splits are SOURCE's. `midget train gpt --init BUNDLE --data OUT` then teaches "
+        "the GPT what the guidance chose (docs/beat-model.md). Rerunning continues where it stopped.")
+    d.add_argument("source", metavar="SOURCE",
+                   help="the corpus, as `train --data` takes it: aistpp:PATH, an AIST++-layout DIR, or synthetic"
+                   "[:COUNTxSECONDS] (the built-in corpus, generated into the cache once)")
+    d.add_argument("--bundle", default="default", help="the model that dances (name or path; default: default)")
+    d.add_argument("--out", required=True, help="output corpus directory")
+    d.add_argument("--draws", type=int, default=None,
+                   help="beat guidance's draws a step (default: the bundle's, at least 2)")
+    d.add_argument("--seed", type=int, default=0,
+                   help="seed of the first dance, and of a synthetic SOURCE as in `train` (default 0)")
+    d.add_argument("--cache", default=None, metavar="DIR",
+                   help="cache for a synthetic SOURCE (default: $MIDGET_CACHE or ~/.cache/midget)")
+    d.add_argument("--no-real", action="store_true", help="train split: the guided dances only")
+    d.add_argument("--quiet", action="store_true", help="no progress bar")
+    d.set_defaults(func=run_distill)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
@@ -107,6 +130,26 @@ def run_import_dwm(args) -> int:
           f"{len(report['sequences'])} sequences: train {len(splits['train'])}, val {len(splits['val'])}, "
           f"test {len(splits['test'])}, motion only {len(splits['motion_only'])}; minutes: {minutes}; "
           f"{report['seconds_taken']:.1f} s")
+    return 0
+
+
+def run_distill(args) -> int:
+    from midget.bundle import default_beat_guide, load_bundle
+    from midget.data.distill import distill_corpus
+
+    bundle = load_bundle(args.bundle)
+    draws = default_beat_guide(bundle.info) if args.draws is None else args.draws
+    from midget.errors import MidgetError
+    from midget.train.loop import resolve_data
+
+    if args.source.startswith("mix:"):
+        raise MidgetError(f"{args.source}: distill reads one corpus, not a mix")
+    source = resolve_data(args.source, bundle.cfg.preset, args.cache, seed=args.seed)
+    t = time.perf_counter()
+    m = distill_corpus(bundle, source, args.out, draws, keep_real=not args.no_real, seed=args.seed,
+                       progress=not args.quiet)
+    print(f"wrote {args.out}: {len(m['guided'])} guided dances ({draws} draws a step) of {bundle.name}"
+          f"{'' if args.no_real else ' beside the real train dances'}; {time.perf_counter() - t:.1f} s")
     return 0
 
 

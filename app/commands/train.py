@@ -53,6 +53,9 @@ def register(sub) -> None:
                             "stage 1 trained that way.")
     _common(gpt, preset=False)
     gpt.add_argument("--vqvae", required=True, metavar="RUN_DIR", help="a finished `train vqvae` run directory")
+    gpt.add_argument("--init", default=None, metavar="BUNDLE",
+                     help="fine-tune: start from this bundle's extractor and GPT (a name or a path; the same "
+                     "model over the --vqvae run's VQ-VAE), e.g. on `midget data distill`'s corpus")
     _stage2(gpt)
     gpt.set_defaults(func=run_gpt)
 
@@ -72,6 +75,9 @@ def _stage1(p: argparse.ArgumentParser) -> None:
                         "(root + joint rotations on SMPL's skeleton, bones of constant length)")
     p.add_argument("--contact-weight", type=float, default=None, metavar="W",
                    help="weight of the foot-contact loss (speed of the feet the data plants; default 0)")
+    p.add_argument("--timing-weight", type=float, default=None, metavar="W",
+                   help="weight of the timing term: the decoded motion's pauses against the real "
+                        "ones' (dance-beat probability, docs/beat-model.md; default 0)")
     p.add_argument("--encoder-lookahead", action="store_true", default=None,
                    help="the encoder also sees the frames after each chunk (it only makes training "
                         "targets and seeds; the decoder stays causal, so live is unchanged)")
@@ -106,6 +112,8 @@ def _check(args) -> None:
         raise MidgetError(f"--beat-weight must be 0 or more, got {args.beat_weight}")
     if getattr(args, "contact_weight", None) is not None and args.contact_weight < 0:
         raise MidgetError(f"--contact-weight must be 0 or more, got {args.contact_weight}")
+    if getattr(args, "timing_weight", None) is not None and args.timing_weight < 0:
+        raise MidgetError(f"--timing-weight must be 0 or more, got {args.timing_weight}")
     noise = getattr(args, "code_noise", None)
     if noise is not None and not 0 <= noise < 1:
         raise MidgetError(f"--code-noise must be in [0, 1), got {noise}")
@@ -119,7 +127,7 @@ def run_vqvae(args) -> int:
                          device=args.device, resume=args.resume, cache_dir=args.cache,
                          augment=not args.no_augment, seed=args.seed, progress=not args.no_progress,
                          compile_model=args.compile, pose=args.pose, contact_weight=args.contact_weight,
-                         encoder_lookahead=args.encoder_lookahead)
+                         encoder_lookahead=args.encoder_lookahead, timing_weight=args.timing_weight)
     if "mpjpe_mm" in result:
         print(f"step {result['step']}: val MPJPE {result['mpjpe_mm']:.1f} mm "
               f"(world {result['mpjpe_world_mm']:.1f} mm); model {result['weights']}")
@@ -134,7 +142,8 @@ def run_gpt(args) -> int:
                   batch=args.batch, device=args.device, resume=args.resume, cache_dir=args.cache,
                   seed=args.seed, beat_weight=args.beat_weight, code_noise=args.code_noise,
                   progress=not args.no_progress, compile_model=args.compile,
-                  beat_input=args.beat_input, beat_tracker=args.beat_tracker, styles=args.styles)
+                  beat_input=args.beat_input, beat_tracker=args.beat_tracker, styles=args.styles,
+                  init=args.init)
     ba = f", BA {r['ba']:.3f}" if "ba" in r else ""
     print(f"step {r['step']}: val CE {r.get('ce_up', float('nan')):.3f}/{r.get('ce_down', float('nan')):.3f}{ba}; "
           f"bundle {r['bundle']}")
@@ -155,7 +164,8 @@ def run_all(args) -> int:
                         device=args.device, resume=args.resume and (vq_dir / "checkpoints").is_dir(),
                         cache_dir=args.cache, augment=not args.no_augment, seed=args.seed,
                         progress=not args.no_progress, compile_model=args.compile, pose=args.pose,
-                        contact_weight=args.contact_weight, encoder_lookahead=args.encoder_lookahead)
+                        contact_weight=args.contact_weight, encoder_lookahead=args.encoder_lookahead,
+                        timing_weight=args.timing_weight)
         print(f"stage 1: val MPJPE {r.get('mpjpe_mm', float('nan')):.1f} mm")
     gpt_dir = out / "gpt"
     r = train_gpt(vq_dir, args.data, gpt_dir, lookahead=args.lookahead, steps=args.steps, batch=args.batch,

@@ -289,7 +289,7 @@ class MotionVQVAE(nn.Module):
              rotations: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
         """Eq. 2 without the EMA term (it is not a gradient loss): L_REC + beta * L_COM; for a
         "rotations" model plus w_rot times the rotation term when the batch's local rotations
-        (B, T, 24, 3, 3) are given; plus w_contact times the foot-contact loss."""
+        (B, T, 24, 3, 3) are given; plus w_contact times the foot-contact loss; plus w_timing times the timing term."""
         cfg = self.cfg
         rec, parts = reconstruction_loss(out.recon.float(), x.float(), cfg.w_vel, cfg.w_acc, cfg.rec_loss)
         total = rec + cfg.beta * out.commit
@@ -301,6 +301,9 @@ class MotionVQVAE(nn.Module):
             labels = losses.foot_contact_labels(self.features_to_joints(x))  # (B, T-1, 4)
             contact = losses.foot_contact_loss(self.features_to_joints(out.recon), labels)
             total, parts["contact"] = total + cfg.w_contact * contact, contact.detach()
+        if cfg.w_timing > 0:  # the decoded pauses where the real ones are
+            timing = losses.timing_loss(self.features_to_joints(out.recon), self.features_to_joints(x))
+            total, parts["timing"] = total + cfg.w_timing * timing, timing.detach()
         return total, parts
 
     # -- pose on the skeleton

@@ -174,7 +174,7 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
           code_noise: float | None = None, single_step: bool | None = None,
           ablation: AblationConfig | None = None, preset_name: str | None = None,
           compile_model: bool = False, beat_input: bool = False, beat_tracker: str | None = None,
-          styles: bool = False) -> Run:
+          styles: bool = False, init=None) -> Run:
     from midget.config import preset
 
     rt = L.setup_runtime(device)
@@ -218,6 +218,8 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
     mean, std = train.feature_stats()
     model.feat_mean.copy_(mean)
     model.feat_std.copy_(std)
+    if init is not None and ckpt is None:  # fine-tune: start from a bundle's extractor and GPT
+        settings["init"] = init_from_bundle(model, cfg, vqvae, init)
     model.to(rt.device)
     train.to(rt.device)  # on a GPU the batches are cut there (no host work between steps)
     optimizer = torch.optim.Adam(model.parameters(), lr=tc.lr, betas=tc.betas)
@@ -231,6 +233,30 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
             model, device_ids=[rt.local_rank] if rt.device.type == "cuda" else None)
     run.step_model = L.maybe_compile(run.step_model, compile_model)
     return run
+
+
+def init_from_bundle(model: MusicToDance, cfg: ModelConfig, vqvae: nn.Module, init) -> dict:
+    """Copy a bundle's music extractor, GPT and feature statistics into `model`. The bundle
+    must be the same model (features, extractor, GPT) over the same VQ-VAE, so its codes mean
+    what this run's targets mean. Returns what the run records of it (path, weights SHA-256)."""
+    from midget.bundle import WEIGHTS_FILE, load_bundle, load_state_strict, sha256
+    b = load_bundle(init, verify=True)
+    where = f"--init {b.path}"
+    for part in ("features", "music", "gpt"):
+        diff = L.first_difference(dataclasses.asdict(getattr(b.cfg, part)), dataclasses.asdict(getattr(cfg, part)),
+                                  f"{part}.")
+        if diff:
+            raise MidgetError(f"{where}: not the model this run trains ({diff})")
+    if isinstance(vqvae, ChunkPoses):
+        raise MidgetError(f"{where}: fine-tuning needs the bundle's VQ-VAE run (--vqvae)")
+    ours, theirs = vqvae.state_dict(), b.vqvae.state_dict()
+    if ours.keys() != theirs.keys() or any(not torch.equal(ours[k].cpu(), theirs[k].cpu()) for k in ours):
+        raise MidgetError(f"{where}: its VQ-VAE is not the --vqvae run's (its codes would mean something else)")
+    load_state_strict(model.music, b.music.state_dict(), f"{where}: music")
+    load_state_strict(model.gpt, b.gpt.state_dict(), f"{where}: gpt")
+    model.feat_mean.copy_(b.stats["feat_mean"])
+    model.feat_std.copy_(b.stats["feat_std"])
+    return {"path": str(b.path), "sha256": sha256(b.path / WEIGHTS_FILE)}
 
 
 def corpus_styles_of(root: Path) -> tuple[str, ...]:
@@ -467,7 +493,7 @@ def train_gpt(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None =
               code_noise: float | None = None, progress: bool = True, single_step: bool | None = None,
               ablation: AblationConfig | None = None, preset_name: str | None = None,
               compile_model: bool = False, beat_input: bool = False, beat_tracker: str | None = None,
-              styles: bool = False) -> dict:
+              styles: bool = False, init=None) -> dict:
     """Train (or resume) stage 2; returns the last validation metrics and the bundle path.
 
     `ablation` sets the model-structure switches (default: those of the VQ-VAE run); with
@@ -475,11 +501,12 @@ def train_gpt(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None =
     `single_step` trains on each window's last code only. `beat_input`: the GPT also reads
     the beat clock's prediction for each chunk (`beatguide.chunk_beat_input`);
     `beat_tracker`: the frontend's beat tracker ("grid" or "pll"; default the VQ-VAE run's);
-    `styles`: a style embedding per corpus style (module docstring).
+    `styles`: a style embedding per corpus style (module docstring); `init`: a bundle (name
+    or path) whose extractor, GPT and feature statistics the run starts from (fine-tuning).
     """
     run = build(vqvae_run, data, out, lookahead, steps, batch, device, resume, cache_dir, augment,
                 seed, beat_weight, code_noise, single_step, ablation, preset_name, compile_model,
-                beat_input, beat_tracker, styles)
+                beat_input, beat_tracker, styles, init)
     try:
         metrics = loop(run, progress)
         bundle = export(run, metrics)
