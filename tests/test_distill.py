@@ -22,7 +22,7 @@ def test_guided_names_keep_the_song_and_mark_the_dancer():
 def test_distilled_corpus_is_the_guided_dances_and_init_starts_from_the_bundle(tmp_path):
     from safetensors.torch import load_file
 
-    from midget.bundle import load_bundle
+    from midget.bundle import load_bundle, read_info, update_info
     from midget.data.aistpp import AISTDataset
     from midget.data.distill import distill_corpus
     from midget.generate import generate
@@ -59,13 +59,24 @@ def test_distilled_corpus_is_the_guided_dances_and_init_starts_from_the_bundle(t
     distill_corpus(bundle, source.root, out, draws=2, progress=False)
     assert first.is_file() and last.stat().st_mtime_ns == before
 
-    # --init with no steps: the bundle it writes is the one it started from
+    # --init with no steps: the bundle it writes is the one it started from, guided as it was
+    update_info(r["bundle"], guide_jerk=1.5)
     r0 = train_gpt(tmp_path / "vq", str(out), tmp_path / "ft", steps=0, cache_dir=cache, progress=False,
                    init=r["bundle"])
     a, b = load_file(f"{r['bundle']}/model.safetensors"), load_file(f"{r0['bundle']}/model.safetensors")
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert read_info(r0["bundle"])["guide_jerk"] == 1.5
+    # a fine-tune resumes like any run: one step, then a second, equals two straight
+    train_gpt(tmp_path / "vq", str(out), tmp_path / "ft1", steps=2, cache_dir=cache, progress=False,
+              init=r["bundle"])
+    train_gpt(tmp_path / "vq", str(out), tmp_path / "ft2r", steps=1, cache_dir=cache, progress=False,
+              init=r["bundle"])
+    train_gpt(tmp_path / "vq", str(out), tmp_path / "ft2r", steps=2, cache_dir=cache, progress=False,
+              init=r["bundle"], resume=True)
+    a, b = load_file(f"{tmp_path}/ft1/bundle/model.safetensors"), load_file(f"{tmp_path}/ft2r/bundle/model.safetensors")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     with pytest.raises(MidgetError, match="gpt.beat_dim"):
-        train_gpt(tmp_path / "vq", str(out), tmp_path / "ft2", steps=1, cache_dir=cache, progress=False,
+        train_gpt(tmp_path / "vq", str(out), tmp_path / "ft_beat", steps=1, cache_dir=cache, progress=False,
                   init=r["bundle"], beat_input=True)
     train_vqvae("tiny", "synthetic:12x8", tmp_path / "vq2", steps=4, cache_dir=cache, progress=False, seed=1,
                 pose="rotations")

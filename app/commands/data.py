@@ -136,14 +136,13 @@ def run_import_dwm(args) -> int:
 def run_distill(args) -> int:
     from midget.bundle import default_beat_guide, load_bundle
     from midget.data.distill import distill_corpus
-
-    bundle = load_bundle(args.bundle)
-    draws = default_beat_guide(bundle.info) if args.draws is None else args.draws
     from midget.errors import MidgetError
     from midget.train.loop import resolve_data
 
     if args.source.startswith("mix:"):
         raise MidgetError(f"{args.source}: distill reads one corpus, not a mix")
+    bundle = load_bundle(args.bundle)
+    draws = default_beat_guide(bundle.info) if args.draws is None else args.draws
     source = resolve_data(args.source, bundle.cfg.preset, args.cache, seed=args.seed)
     t = time.perf_counter()
     m = distill_corpus(bundle, source, args.out, draws, keep_real=not args.no_real, seed=args.seed,

@@ -73,6 +73,7 @@ def distill_corpus(bundle, source, out, draws: int, keep_real: bool = True, seed
         raise MidgetError(f"{src.root / 'splits' / 'crossmodal_train.txt'}: no train dances to replace")
     for d in ("motions", "wavs", "beats", "splits"):
         (out / d).mkdir(parents=True, exist_ok=True)
+    train_set = set(train)
     for name in src.names("all"):
         music = src.music_path(name)
         if music is not None:
@@ -80,9 +81,9 @@ def distill_corpus(bundle, source, out, draws: int, keep_real: bool = True, seed
         beats = src.root / "beats" / f"{name}.json"
         if beats.is_file():
             _link(beats, out / "beats" / beats.name)
-            if name in train:
+            if name in train_set:
                 _link(beats, out / "beats" / f"{guided_name(name)}.json")
-    real = set(src.names("val")) | set(src.names("test")) | (set(train) if keep_real else set())
+    real = set(src.names("val")) | set(src.names("test")) | (train_set if keep_real else set())
     for name in sorted(real):
         _link(src.motions / f"{name}.pkl", out / "motions" / f"{name}.pkl")
 

@@ -60,7 +60,7 @@ class _Pipeline:
     vq_state: object
     up: torch.Tensor
     down: torch.Tensor
-    last: np.ndarray        # (B, 3, 24, 3) the newest decoded frames (beat guidance scores from them)
+    recent: np.ndarray      # (B, 3, 24, 3) the newest decoded frames (beat guidance scores from them)
     clock: BeatClock        # the beat clock (a GPT with beat inputs reads it every step)
     chunks: int = 0         # steps taken
 
@@ -94,7 +94,7 @@ class StepBench:
             vq_state=self.vq.decoder_state(dancers),
             up=torch.full((dancers,), g.start_up, device=dev),
             down=torch.full((dancers,), g.start_down, device=dev),
-            last=np.zeros((dancers, 3, 24, 3), np.float32), clock=BeatClock(self.cfg.features))
+            recent=np.zeros((dancers, 3, 24, 3), np.float32), clock=BeatClock(self.cfg.features))
 
     def audio_block(self) -> np.ndarray:
         """8 hops of noisy audio at the internal rate (content does not change the cost)."""
@@ -135,12 +135,12 @@ class StepBench:
     def decode(self, p: _Pipeline) -> None:
         """The step's decode: the code pair, or with guidance K candidates a dancer and the choice."""
         if self.guide <= 1:
-            p.last = self.vq.decode_step(p.vq_state, p.up, p.down)[0][:, -3:].float().cpu().numpy()
+            p.recent = self.vq.decode_step(p.vq_state, p.up, p.down)[0][:, -3:].float().cpu().numpy()
             return
         k = self.guide                        # the greedy pair k times: content does not change the cost
         p.vq_state, joints, _ = guided_decode(self.vq, p.vq_state, p.up[:, None].expand(-1, k),
-                                              p.down[:, None].expand(-1, k), p.last, self.near)
-        p.last = joints[:, -3:]
+                                              p.down[:, None].expand(-1, k), p.recent, self.near)
+        p.recent = joints[:, -3:]
 
     def cached(self, dancers: int = 1):
         cache = self.gpt.init_cache(dancers)

@@ -65,6 +65,7 @@ from midget.train.vqvae import load_vqvae
 
 VAL_SECONDS = 20.0   # free-running validation: the first seconds of each val song
 VAL_SONGS = 8
+GUIDE_INFO = ("beat_guide", "guide_jerk")   # how a bundle is guided: a fine-tune keeps its init's
 
 
 class MusicToDance(nn.Module):
@@ -218,7 +219,7 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
     mean, std = train.feature_stats()
     model.feat_mean.copy_(mean)
     model.feat_std.copy_(std)
-    if init is not None and ckpt is None:  # fine-tune: start from a bundle's extractor and GPT
+    if init is not None:  # fine-tune: start from a bundle's extractor and GPT (a resumed run: checked, then overwritten)
         settings["init"] = init_from_bundle(model, cfg, vqvae, init)
     model.to(rt.device)
     train.to(rt.device)  # on a GPU the batches are cut there (no host work between steps)
@@ -238,7 +239,8 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
 def init_from_bundle(model: MusicToDance, cfg: ModelConfig, vqvae: nn.Module, init) -> dict:
     """Copy a bundle's music extractor, GPT and feature statistics into `model`. The bundle
     must be the same model (features, extractor, GPT) over the same VQ-VAE, so its codes mean
-    what this run's targets mean. Returns what the run records of it (path, weights SHA-256)."""
+    what this run's targets mean. Returns what the run records of it: path, weights SHA-256 and
+    the guidance settings of its info (GUIDE_INFO), which the run's bundle keeps."""
     from midget.bundle import WEIGHTS_FILE, load_bundle, load_state_strict, sha256
     b = load_bundle(init, verify=True)
     where = f"--init {b.path}"
@@ -256,7 +258,8 @@ def init_from_bundle(model: MusicToDance, cfg: ModelConfig, vqvae: nn.Module, in
     load_state_strict(model.gpt, b.gpt.state_dict(), f"{where}: gpt")
     model.feat_mean.copy_(b.stats["feat_mean"])
     model.feat_std.copy_(b.stats["feat_std"])
-    return {"path": str(b.path), "sha256": sha256(b.path / WEIGHTS_FILE)}
+    return {"path": str(b.path), "sha256": sha256(b.path / WEIGHTS_FILE),
+            "guide": {k: b.info[k] for k in GUIDE_INFO if k in b.info}}
 
 
 def corpus_styles_of(root: Path) -> tuple[str, ...]:
@@ -378,7 +381,8 @@ def as_bundle(run: Run) -> Bundle:
     m = run.model
     stats = {"feat_mean": m.feat_mean.detach().clone(), "feat_std": m.feat_std.detach().clone()}
     info = {"data": run.settings["data"], "sources": provenance(run.settings["data"]),
-            "seed": run.train_cfg.seed, "steps": run.step}
+            "seed": run.train_cfg.seed, "steps": run.step,
+            **run.settings.get("init", {}).get("guide", {})}
     return Bundle(run.cfg, run.vqvae, m.music, m.gpt, stats, info)
 
 
