@@ -61,5 +61,10 @@ def test_live_b_key_cycles_to_the_ballroom_model(tmp_path):
         assert app.bundle.name == "ballroom" and app.hud().message.startswith("model ballroom")
         app.on_key("next_bundle")
         assert app.loading == "default"
+        deadline = time.monotonic() + 120     # let the loader finish: building a model draws from
+        while app.loading and time.monotonic() < deadline:     # torch's global generator
+            app.poll()
+            time.sleep(0.02)
+        assert app.bundle.name == "default"
     finally:
         app.engine.stop()
