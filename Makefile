@@ -55,7 +55,7 @@ DEFAULT_DATA := synthetic:600x32
 DEFAULT_RUN := runs/default
 default-model: setup
 	OMP_NUM_THREADS=1 $(VENV)/bin/midget train vqvae --preset small --data $(DEFAULT_DATA) --seed 0 \
-	  --steps 2000 --pose rotations --contact-weight 1 --out $(DEFAULT_RUN)/vqvae
+	  --steps 2000 --pose rotations --contact-weight 1 --timing-weight 3 --out $(DEFAULT_RUN)/vqvae
 	OMP_NUM_THREADS=1 $(VENV)/bin/midget train gpt --vqvae $(DEFAULT_RUN)/vqvae --data $(DEFAULT_DATA) \
 	  --seed 0 --steps 1000 --lookahead 0 --code-noise 0.15 --beat-input --beat-tracker pll \
 	  --out $(DEFAULT_RUN)/gpt
@@ -64,7 +64,8 @@ default-model: setup
 	$(VENV)/bin/midget selfcheck --record          # what it generates on this machine: `midget selfcheck` compares
 	$(VENV)/bin/python -c "from midget.bundle import load_bundle; load_bundle('default'); print('installed midget/weights/default')"
 
-# The ballroom model (midget/weights/ballroom, docs/ballroom.md): the default recipe with
+# The ballroom model (midget/weights/ballroom, docs/ballroom.md): the default recipe (before its
+# stage-1 timing term, which the ballroom model was not retrained with) with
 # style tokens on Dance with Melody's train split alone (about 75 min on 2 cores); it dances
 # plainly sampled by default (its bundle's beat_guide 0: guidance made it worse).
 DWM := ../shared/data/dwm
