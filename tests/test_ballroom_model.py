@@ -40,6 +40,15 @@ def test_ballroom_model_dances_a_test_song_in_its_style(folder, expected):
     assert 0.05 < speed < 3.0                                                   # it dances, not noise
 
 
+def _wait_for_load(app, seconds: float = 120.0) -> None:
+    """Poll the live app until its model loader has finished."""
+    import time
+    deadline = time.monotonic() + seconds
+    while app.loading and time.monotonic() < deadline:
+        app.poll()
+        time.sleep(0.02)
+
+
 def test_live_b_key_cycles_to_the_ballroom_model(tmp_path):
     import soundfile as sf
 
@@ -53,18 +62,11 @@ def test_live_b_key_cycles_to_the_ballroom_model(tmp_path):
     try:
         app.on_key("next_bundle")
         assert app.loading == "ballroom"
-        import time
-        deadline = time.monotonic() + 120
-        while app.loading and time.monotonic() < deadline:
-            app.poll()
-            time.sleep(0.02)
+        _wait_for_load(app)
         assert app.bundle.name == "ballroom" and app.hud().message.startswith("model ballroom")
         app.on_key("next_bundle")
         assert app.loading == "default"
-        deadline = time.monotonic() + 120     # let the loader finish: building a model draws from
-        while app.loading and time.monotonic() < deadline:     # torch's global generator
-            app.poll()
-            time.sleep(0.02)
-        assert app.bundle.name == "default"
+        _wait_for_load(app)   # a load left running would build its model from torch's global
+        assert app.bundle.name == "default"   # generator while the next test seeds it
     finally:
         app.engine.stop()

@@ -145,6 +145,16 @@ def load_motion_pkl(path, music_path: Path | None = None, beats_path: Path | Non
                     music_path=music_path, beats_path=beats_path)
 
 
+def write_splits(root, splits: dict) -> None:
+    """A corpus's split lists: splits/crossmodal_{SPLIT}.txt for each SPLIT of `splits` ({"train":
+    names, "val": ..., "test": ...}, one name a line) and an empty splits/ignore_list.txt."""
+    d = Path(root) / "splits"
+    d.mkdir(parents=True, exist_ok=True)
+    for split, names in splits.items():
+        (d / f"crossmodal_{split}.txt").write_text("".join(n + "\n" for n in names))
+    (d / "ignore_list.txt").write_text("")
+
+
 class AISTDataset:
     """An AIST++-layout directory: names by split, sequences, music paths."""
 

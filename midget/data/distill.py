@@ -29,7 +29,7 @@ import os
 import shutil
 from pathlib import Path
 
-from midget.data.aistpp import AISTDataset, parse_name
+from midget.data.aistpp import AISTDataset, parse_name, write_splits
 from midget.errors import MidgetError
 
 GUIDED_DANCER_PREFIX = "9"
@@ -96,11 +96,8 @@ def distill_corpus(bundle, source, out, draws: int, keep_real: bool = True, seed
         motion = generate(bundle, song, seed=seed + k, beat_guide=draws, foot_lock=False, smooth=0.0)
         save_motion(out / "motions" / f"{gname}.pkl", motion)   # written whole or not at all
 
-    splits = out / "splits"
-    (splits / "crossmodal_train.txt").write_text("\n".join(guided + (train if keep_real else [])) + "\n")
-    for split in ("val", "test"):
-        (splits / f"crossmodal_{split}.txt").write_text("\n".join(src.names(split)) + "\n")
-    (splits / "ignore_list.txt").write_text("")
+    write_splits(out, {"train": guided + (train if keep_real else []), "val": src.names("val"),
+                       "test": src.names("test")})
     manifest = {"generator": "midget.data.distill", "source": str(src.root.resolve()),
                 "bundle": str(bundle.path) if bundle.path else bundle.name,
                 "bundle_sha256": sha256(bundle.path / WEIGHTS_FILE) if bundle.path else None,

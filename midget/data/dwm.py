@@ -45,6 +45,7 @@ import numpy as np
 
 from midget import skeleton as sk
 from midget.data import realmotion as RM
+from midget.data.aistpp import write_splits
 from midget.data.synth.corpus import progress_bar, write_wav
 from midget.errors import MidgetError
 from midget.export import save_motion
@@ -384,10 +385,8 @@ def import_dwm(src_dir, out_dir, progress: bool = True) -> dict:
     finally:
         bar.close()
     splits = {s: [r["name"] for r in rows if r["split"] == s] for s in ("train", "val", "test", "motion_only")}
-    for s in ("train", "val", "test"):
-        (out / "splits" / f"crossmodal_{s}.txt").write_text("".join(n + "\n" for n in splits[s]))
+    write_splits(out, {s: splits[s] for s in ("train", "val", "test")})
     (out / "splits" / "motion_only.txt").write_text("".join(n + "\n" for n in splits["motion_only"]))
-    (out / "splits" / "ignore_list.txt").write_text("")
     manifest = {"generator": __name__, "version": VERSION, "source": SOURCE, "licence": LICENCE,
                 "fps": FPS, "source_fps": SOURCE_FPS, "sample_rate": SAMPLE_RATE,
                 "frame": "markers mirrored into the right-handed y-up frame (z negated), metres",

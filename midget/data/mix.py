@@ -36,7 +36,7 @@ from pathlib import Path
 
 import torch
 
-from midget.data.aistpp import AISTDataset, music_id, parse_name
+from midget.data.aistpp import AISTDataset, music_id, parse_name, write_splits
 from midget.errors import MidgetError
 
 MIX_FILE = "mix.json"
@@ -118,9 +118,8 @@ def build_mix(sources: list[tuple[str, Path, float]], cache_dir: Path) -> Path:
         for t in tables:
             for rel, target in t["links"].items():
                 (tmp / rel).symlink_to(target)
-        for s in _SPLITS:
-            (tmp / "splits" / f"crossmodal_{s}.txt").write_text("".join(n + "\n" for t in tables for n in t["splits"][s]))
-        (tmp / "splits" / "ignore_list.txt").write_text("")  # the sources' ignored names are left out
+        # the sources' ignored names are left out: the mix's ignore list is empty
+        write_splits(tmp, {s: [n for t in tables for n in t["splits"][s]] for s in _SPLITS})
         (tmp / MIX_FILE).write_text(json.dumps(meta, indent=1) + "\n")
         shutil.rmtree(root, ignore_errors=True)
         tmp.rename(root)

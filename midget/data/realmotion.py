@@ -43,6 +43,7 @@ import numpy as np
 
 from midget import skeleton as sk
 from midget.data import bvh as B
+from midget.data.aistpp import write_splits
 from midget.data.synth.corpus import progress_bar
 from midget.data import tempomap as TM
 from midget.data.synth import music
@@ -324,9 +325,7 @@ def import_bvh_dir(src_dir, out_dir, name_map: str = "cmu", fps: float = 60.0, p
     finally:
         bar.close()
     splits = {s: [r["name"] for r in rows if split_of(r["trial"], split_trials) == s] for s in ("train", "val", "test")}
-    for s, names in splits.items():
-        (out / "splits" / f"crossmodal_{s}.txt").write_text("".join(n + "\n" for n in names))
-    (out / "splits" / "ignore_list.txt").write_text("")
+    write_splits(out, splits)
     frames = np.array([r["frames"] for r in rows], dtype=np.float64)
     means = np.array([r["retarget_error_mm"]["mean"] for r in rows])
     manifest = {

@@ -297,12 +297,16 @@ class MotionVQVAE(nn.Module):
         if out.rotations is not None and rotations is not None and cfg.w_rot > 0:
             rot = losses.rotation_loss(out.rotations, rotations.to(out.rotations))
             total, parts["rot"] = total + cfg.w_rot * rot, rot.detach()
+        # The terms on the skeleton share the real motion's FK (no gradient); each runs its own FK of
+        # the reconstruction, as the shipped models were trained (one shared graph sums the two
+        # gradients in another order, and `make default-model` would no longer give the same weights).
+        real = self.features_to_joints(x) if cfg.w_contact > 0 or cfg.w_timing > 0 else None  # (B, T, 24, 3)
         if cfg.w_contact > 0:
-            labels = losses.foot_contact_labels(self.features_to_joints(x))  # (B, T-1, 4)
+            labels = losses.foot_contact_labels(real)  # (B, T-1, 4)
             contact = losses.foot_contact_loss(self.features_to_joints(out.recon), labels)
             total, parts["contact"] = total + cfg.w_contact * contact, contact.detach()
         if cfg.w_timing > 0:  # the decoded pauses where the real ones are
-            timing = losses.timing_loss(self.features_to_joints(out.recon), self.features_to_joints(x))
+            timing = losses.timing_loss(self.features_to_joints(out.recon), real)
             total, parts["timing"] = total + cfg.w_timing * timing, timing.detach()
         return total, parts
 

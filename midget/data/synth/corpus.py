@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from midget.data.aistpp import write_splits
 from midget.data.synth import choreo, music
 from midget.errors import MidgetError
 
@@ -169,10 +170,7 @@ def generate_corpus(out_dir, count: int, seconds: float, seed: int, styles=None,
     bar.close()
 
     split = _splits(n_tracks, int(seed))
-    for name, tracks in split.items():
-        names = [r["name"] for r in rows if r["track"] in tracks]
-        (out / "splits" / f"crossmodal_{name}.txt").write_text("".join(n + "\n" for n in names))
-    (out / "splits" / "ignore_list.txt").write_text("")
+    write_splits(out, {name: [r["name"] for r in rows if r["track"] in tracks] for name, tracks in split.items()})
     manifest.update(complete=True, sequences=[r["name"] for r in rows], tracks=n_tracks)
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
     return out
