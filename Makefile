@@ -10,7 +10,8 @@ STAMP := $(VENV)/.installed
 LOCK := constraints.txt
 APT_PKGS := libportaudio2 libegl1 libgl1 libgles2 libegl-mesa0 libgl1-mesa-dri xvfb xauth
 
-.PHONY: setup demo test bench clean system lock default-model ballroom-model gpu-check gpu-wheels
+.PHONY: setup demo test bench clean system lock default-model ballroom-model gpu-check gpu-wheels gpu-site \
+	gpu-train gpu-fetch
 
 setup: $(STAMP)
 
@@ -51,16 +52,19 @@ test: setup
 
 # The shipped model (midget/weights/default): the small preset on the synthetic corpus,
 # seed 0, one torch thread per stage (about 25 + 75 minutes on one core of a 2-core CPU).
+# The recipe's settings (both stages), shared with gpu-train.
 DEFAULT_DATA := synthetic:600x32
 DEFAULT_RUN := runs/default
+VQ_RECIPE := --preset small --seed 0 --pose rotations --contact-weight 1 --timing-weight 3
+GPT_RECIPE := --seed 0 --lookahead 0 --code-noise 0.15 --beat-input --beat-tracker pll
+GUIDE_INFO = from midget.bundle import update_info; update_info('$(1)', guide_jerk=1.5)
 default-model: setup
-	OMP_NUM_THREADS=1 $(VENV)/bin/midget train vqvae --preset small --data $(DEFAULT_DATA) --seed 0 \
-	  --steps 2000 --pose rotations --contact-weight 1 --timing-weight 3 --out $(DEFAULT_RUN)/vqvae
-	OMP_NUM_THREADS=1 $(VENV)/bin/midget train gpt --vqvae $(DEFAULT_RUN)/vqvae --data $(DEFAULT_DATA) \
-	  --seed 0 --steps 1000 --lookahead 0 --code-noise 0.15 --beat-input --beat-tracker pll \
-	  --out $(DEFAULT_RUN)/gpt
+	OMP_NUM_THREADS=1 $(VENV)/bin/midget train vqvae $(VQ_RECIPE) --data $(DEFAULT_DATA) --steps 2000 \
+	  --out $(DEFAULT_RUN)/vqvae
+	OMP_NUM_THREADS=1 $(VENV)/bin/midget train gpt $(GPT_RECIPE) --vqvae $(DEFAULT_RUN)/vqvae --data $(DEFAULT_DATA) \
+	  --steps 1000 --out $(DEFAULT_RUN)/gpt
 	rm -rf midget/weights/default && cp -r $(DEFAULT_RUN)/gpt/bundle midget/weights/default
-	$(VENV)/bin/python -c "from midget.bundle import update_info; update_info('midget/weights/default', guide_jerk=1.5)"
+	$(VENV)/bin/python -c "$(call GUIDE_INFO,midget/weights/default)"
 	$(VENV)/bin/midget selfcheck --record          # what it generates on this machine: `midget selfcheck` compares
 	$(VENV)/bin/python -c "from midget.bundle import load_bundle; load_bundle('default'); print('installed midget/weights/default')"
 
@@ -74,9 +78,8 @@ ballroom-model: setup
 	$(VENV)/bin/midget data import-dwm $(DWM) --out $(BALLROOM_RUN)/corpus
 	OMP_NUM_THREADS=1 $(VENV)/bin/midget train vqvae --preset small --data aistpp:$(BALLROOM_RUN)/corpus \
 	  --seed 0 --steps 2000 --pose rotations --contact-weight 1 --out $(BALLROOM_RUN)/vqvae
-	OMP_NUM_THREADS=1 $(VENV)/bin/midget train gpt --vqvae $(BALLROOM_RUN)/vqvae --data aistpp:$(BALLROOM_RUN)/corpus \
-	  --seed 0 --steps 1000 --lookahead 0 --code-noise 0.15 --beat-input --beat-tracker pll --styles \
-	  --out $(BALLROOM_RUN)/gpt
+	OMP_NUM_THREADS=1 $(VENV)/bin/midget train gpt $(GPT_RECIPE) --styles --vqvae $(BALLROOM_RUN)/vqvae \
+	  --data aistpp:$(BALLROOM_RUN)/corpus --steps 1000 --out $(BALLROOM_RUN)/gpt
 	rm -rf midget/weights/ballroom && cp -r $(BALLROOM_RUN)/gpt/bundle midget/weights/ballroom
 	$(VENV)/bin/python -c "from midget.bundle import update_info, load_bundle; update_info('midget/weights/ballroom', beat_guide=0, guide_jerk=1.5); load_bundle('ballroom'); print('installed midget/weights/ballroom')"
 
@@ -91,10 +94,12 @@ GPU_PY ?= python3
 GPU_OUT ?= $(if $(OUT),$(OUT),gpu-check)
 GPU_ENV = PYTHONPATH=$(CURDIR)$$( [ -d /tmp/midget-site ] && echo :/tmp/midget-site) PYTHONUNBUFFERED=1 \
 	MIDGET_CACHE=/tmp/midget-cache
-gpu-check:
+gpu-site:
 	@mkdir -p $(GPU_OUT)
-	@if ls .whl/*.whl >/dev/null 2>&1; then $(GPU_PY) -m pip install -q --no-index --no-deps --no-compile \
-	  --no-cache-dir --upgrade --target /tmp/midget-site .whl/*.whl; fi
+	@if ls .whl/*.whl >/dev/null 2>&1 && [ ! -d /tmp/midget-site ]; then $(GPU_PY) -m pip install -q --no-index \
+	  --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/midget-site .whl/*.whl; fi
+
+gpu-check: gpu-site
 	nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee $(GPU_OUT)/gpu.txt
 	$(GPU_ENV) $(GPU_PY) -m pytest -q -s -m cuda tests/test_cuda.py 2>&1 | tee $(GPU_OUT)/tests.txt
 	$(GPU_ENV) $(GPU_PY) -m midget bench gpt --device cuda --presets small,paper --dancers 1,64,256,1024 \
@@ -110,6 +115,52 @@ gpu-check:
 	  2>&1 | tee $(GPU_OUT)/train_cuda_compile.txt
 	$(GPU_ENV) $(GPU_PY) -m midget bench train --device cpu --presets small --train-steps 20 \
 	  2>&1 | tee $(GPU_OUT)/train_cpu.txt
+
+# The default recipe trained on a CUDA machine (no network needed there; wheels as for
+# gpu-check): the synthetic corpus made there in all its cores (the bytes of synthetic:600x32),
+# both stages for GPU_VQ_STEPS / GPU_GPT_STEPS (10x the CPU budget) or until GPU_VQ_MIN /
+# GPU_GPT_MIN minutes of steps have passed (--time-limit), then into $(GPU_OUT)/: the bundle's
+# bundle.json and its weights in parts under 16 MiB, both stages' logs and metrics.jsonl.
+# Here, `make gpu-fetch GPU_FROM=DIR` joins the parts into runs/gpu/bundle and checks the
+# weights' SHA-256 against bundle.json. GPU_TRAIN_FLAGS adds flags to both stages (--compile);
+# GPU_RESUME=--resume continues both stages in a later call on the same (warm) machine;
+# GPU_DEVICE=cpu tries the whole target on a machine without one.
+GPU_RUN ?= /tmp/midget-gpu
+GPU_VQ_STEPS ?= 20000
+GPU_GPT_STEPS ?= 10000
+GPU_VQ_MIN ?= 2.5
+GPU_GPT_MIN ?= 4
+GPU_TRAIN_FLAGS ?=
+GPU_DEVICE ?= cuda
+GPU_RESUME ?=
+GPU_CORES = $$(nproc)
+gpu-train: gpu-site
+	-nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader > $(GPU_OUT)/train_vqvae.txt 2>&1
+	[ -f $(GPU_RUN)/synth600/splits/crossmodal_train.txt ] || { set -o pipefail; $(GPU_ENV) $(GPU_PY) -m midget data \
+	  synth --out $(GPU_RUN)/synth600 --count 600 --seconds 32 --seed 0 --quiet --workers $(GPU_CORES) 2>&1 \
+	  | tee -a $(GPU_OUT)/train_vqvae.txt; }
+	set -o pipefail; $(GPU_ENV) $(GPU_PY) -m midget train vqvae $(VQ_RECIPE) --data aistpp:$(GPU_RUN)/synth600 \
+	  --device $(GPU_DEVICE) --steps $(GPU_VQ_STEPS) --time-limit $(GPU_VQ_MIN) --no-progress $(GPU_TRAIN_FLAGS) \
+	  $(GPU_RESUME) --out $(GPU_RUN)/vqvae 2>&1 | tee -a $(GPU_OUT)/train_vqvae.txt
+	set -o pipefail; $(GPU_ENV) $(GPU_PY) -m midget train gpt $(GPT_RECIPE) --vqvae $(GPU_RUN)/vqvae \
+	  --data aistpp:$(GPU_RUN)/synth600 --device $(GPU_DEVICE) --steps $(GPU_GPT_STEPS) --time-limit $(GPU_GPT_MIN) \
+	  --workers $(GPU_CORES) --no-progress $(GPU_TRAIN_FLAGS) $(GPU_RESUME) --out $(GPU_RUN)/gpt 2>&1 | tee $(GPU_OUT)/train_gpt.txt
+	cp $(GPU_RUN)/gpt/bundle/bundle.json $(GPU_OUT)/
+	split -b 15M -d -a 1 $(GPU_RUN)/gpt/bundle/model.safetensors $(GPU_OUT)/model.safetensors.part
+	cp $(GPU_RUN)/vqvae/metrics.jsonl $(GPU_OUT)/vqvae_metrics.jsonl
+	cp $(GPU_RUN)/gpt/metrics.jsonl $(GPU_OUT)/gpt_metrics.jsonl
+	ls -l $(GPU_OUT)
+
+GPU_FROM ?= gpu-check
+GPU_BUNDLE := runs/gpu/bundle
+gpu-fetch: setup
+	rm -rf $(GPU_BUNDLE) && mkdir -p $(GPU_BUNDLE)
+	cp $(GPU_FROM)/bundle.json $(GPU_BUNDLE)/
+	cat $(GPU_FROM)/model.safetensors.part? > $(GPU_BUNDLE)/model.safetensors
+	@cd $(GPU_BUNDLE) && $(CURDIR)/$(PY) -c "import json; print(json.load(open('bundle.json'))['sha256'], \
+	  'model.safetensors')" | sed 's/ /  /' | sha256sum -c
+	$(PY) -c "$(call GUIDE_INFO,$(GPU_BUNDLE))"
+	$(PY) -c "from midget.bundle import load_bundle; print('$(GPU_BUNDLE):', load_bundle('$(GPU_BUNDLE)').info['steps'], 'stage-2 steps')"
 
 gpu-wheels: setup
 	rm -rf .whl && $(PY) -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 \

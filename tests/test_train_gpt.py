@@ -70,12 +70,20 @@ def test_beat_align_gradient_reaches_gpt_and_extractor_but_not_the_vqvae(pose):
 def test_stage2_resume_continues_bit_for_bit(tmp_path):
     from safetensors.torch import load_file
 
+    from midget.bundle import load_bundle
     from midget.train.vqvae import train_vqvae
 
     cache = tmp_path / "cache"
     train_vqvae("tiny", "synthetic:12x8", tmp_path / "vq", steps=4, cache_dir=cache, progress=False)
     G.train_gpt(tmp_path / "vq", "synthetic:12x8", tmp_path / "straight", steps=4, cache_dir=cache, progress=False)
-    G.train_gpt(tmp_path / "vq", "synthetic:12x8", tmp_path / "resumed", steps=2, cache_dir=cache, progress=False)
+    # a time limit ends the run at step 1 as a last step (validated, checkpointed, the bundle
+    # written); resumed to 2 (a budget of its own), then to 4
+    r = G.train_gpt(tmp_path / "vq", "synthetic:12x8", tmp_path / "resumed", steps=4, cache_dir=cache,
+                    progress=False, time_limit=1e-9)
+    assert (r["step"], r["steps"]) == (1, 4) and "ce_up" in r
+    assert load_bundle(tmp_path / "resumed" / "bundle").info["steps"] == 1
+    G.train_gpt(tmp_path / "vq", "synthetic:12x8", tmp_path / "resumed", steps=2, cache_dir=cache, resume=True,
+                progress=False)
     G.train_gpt(tmp_path / "vq", "synthetic:12x8", tmp_path / "resumed", steps=4, cache_dir=cache, resume=True,
                 progress=False)
     a = load_file(str(tmp_path / "straight" / "bundle" / "model.safetensors"))
@@ -106,6 +114,21 @@ def test_feature_cache_key_ignores_fields_at_their_old_default():
     old = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "beat_tracker"}
     assert paired.config_key(cfg) == hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()[:12]
     assert paired.config_key(FeatureConfig(beat_tracker="pll")) != paired.config_key(cfg)
+
+
+@pytest.mark.slow
+def test_music_analysis_in_processes_writes_the_caches_one_process_does(tmp_path):
+    from midget.config import FeatureConfig
+    from midget.data.synth.corpus import generate_corpus
+
+    corpus = generate_corpus(tmp_path / "corpus", 6, 4.0, 0, progress=False)  # 3 songs, 2 dancers each
+    cfg = FeatureConfig(beat_tracker="pll")
+    assert paired.analyse_music(corpus, ("train", "val", "test"), cfg, tmp_path / "one") == 3
+    assert paired.analyse_music(corpus, ("train", "val", "test"), cfg, tmp_path / "three", workers=3) == 3
+    assert paired.analyse_music(corpus, ("train", "val", "test"), cfg, tmp_path / "three", workers=3) == 0
+    one, three = sorted((tmp_path / "one").glob("*.npy")), sorted((tmp_path / "three").glob("*.npy"))
+    assert [p.name for p in one] == [p.name for p in three] and len(one) == 3
+    assert all(a.read_bytes() == b.read_bytes() for a, b in zip(one, three))
 
 
 @pytest.mark.slow

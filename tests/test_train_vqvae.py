@@ -128,6 +128,29 @@ def test_resume_continues_bit_for_bit_and_keeps_the_codebook(corpus, tmp_path):
     assert torch.equal(loaded.feat_std, b["feat_std"])
 
 
+def test_time_limit_ends_the_run_at_a_step_that_resumes_bit_for_bit(corpus, tmp_path, capsys):
+    straight = _train(corpus, tmp_path / "a", steps=6, batch=4)
+    args = ["train", "vqvae", "--preset", "tiny", "--data", f"aistpp:{corpus}", "--out", str(tmp_path / "b"),
+            "--steps", "6", "--batch", "4", "--no-progress"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(args + ["--time-limit", "1e-9"]) == 0  # passed by the end of the first step
+        assert "time limit: stopped at step 1 of 6" in capsys.readouterr().out
+        # the stop is a last step: validated, checkpointed, exported
+        assert L.latest_checkpoint(tmp_path / "b").name == "step_0000001"
+        lines = [json.loads(x) for x in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
+        assert [x["step"] for x in lines if x["split"] == "val"] == [1]
+        assert V.load_vqvae(tmp_path / "b").up.quantizer.initialised
+        assert main(args + ["--resume"]) == 0
+        assert "time limit" not in capsys.readouterr().out
+    a, b = straight["model"].state_dict(), V.load_vqvae(tmp_path / "b").state_dict()
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    assert main(args + ["--resume", "--time-limit", "0"]) == 2
+    assert "--time-limit must be more than 0 minutes, got 0" in capsys.readouterr().err
+
+
 def test_resume_refuses_a_different_preset_or_setting(corpus, tmp_path):
     _train(corpus, tmp_path / "r", steps=2, batch=4)
     with pytest.raises(MidgetError, match=r"checkpoint has model.vqvae_train.batch = 4 but this run has 8"):

@@ -43,6 +43,7 @@ def register(sub) -> None:
                            description="Train the motion VQ-VAE on 240-frame windows (the preset's window).")
     _common(vq)
     vq.add_argument("--no-augment", action="store_true", help="no mirror/rotation augmentation")
+    _time_limit(vq)
     _stage1(vq)
     vq.set_defaults(func=run_vqvae)
 
@@ -56,6 +57,7 @@ def register(sub) -> None:
     gpt.add_argument("--init", default=None, metavar="BUNDLE",
                      help="fine-tune: start from this bundle's extractor and GPT (a name or a path; the same "
                      "model over the --vqvae run's VQ-VAE), e.g. on `midget data distill`'s corpus")
+    _time_limit(gpt)
     _stage2(gpt)
     gpt.set_defaults(func=run_gpt)
 
@@ -67,6 +69,13 @@ def register(sub) -> None:
     _stage1(both)
     _stage2(both)
     both.set_defaults(func=run_all)
+
+
+def _time_limit(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--time-limit", type=float, default=None, metavar="MIN",
+                   help="stop after MIN minutes of training steps: the step it ends at is validated, "
+                        "checkpointed and exported like a last one, and --resume continues (e.g. a run "
+                        "sized to a lent machine)")
 
 
 def _stage1(p: argparse.ArgumentParser) -> None:
@@ -99,12 +108,15 @@ def _stage2(p: argparse.ArgumentParser) -> None:
     p.add_argument("--styles", action="store_true",
                    help="learn a style embedding per style of the corpus (each sequence's from the genre "
                         "code of its name), so generation takes --style NAME|auto: docs/style.md")
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="processes that analyse the corpus's music before training, where its feature "
+                        "cache lacks it (default 1)")
 
 
 def _check(args) -> None:
     from midget.errors import MidgetError
 
-    for name in ("steps", "batch", "vqvae_steps"):
+    for name in ("steps", "batch", "vqvae_steps", "workers"):
         value = getattr(args, name, None)
         if value is not None and value < 1:
             raise MidgetError(f"--{name} must be at least 1, got {value}")
@@ -114,6 +126,8 @@ def _check(args) -> None:
         raise MidgetError(f"--contact-weight must be 0 or more, got {args.contact_weight}")
     if getattr(args, "timing_weight", None) is not None and args.timing_weight < 0:
         raise MidgetError(f"--timing-weight must be 0 or more, got {args.timing_weight}")
+    if getattr(args, "time_limit", None) is not None and not args.time_limit > 0:
+        raise MidgetError(f"--time-limit must be more than 0 minutes, got {args.time_limit:g}")
     noise = getattr(args, "code_noise", None)
     if noise is not None and not 0 <= noise < 1:
         raise MidgetError(f"--code-noise must be in [0, 1), got {noise}")
@@ -127,10 +141,12 @@ def run_vqvae(args) -> int:
                          device=args.device, resume=args.resume, cache_dir=args.cache,
                          augment=not args.no_augment, seed=args.seed, progress=not args.no_progress,
                          compile_model=args.compile, pose=args.pose, contact_weight=args.contact_weight,
-                         encoder_lookahead=args.encoder_lookahead, timing_weight=args.timing_weight)
+                         encoder_lookahead=args.encoder_lookahead, timing_weight=args.timing_weight,
+                         time_limit=args.time_limit)
     if "mpjpe_mm" in result:
         print(f"step {result['step']}: val MPJPE {result['mpjpe_mm']:.1f} mm "
               f"(world {result['mpjpe_world_mm']:.1f} mm); model {result['weights']}")
+    _say_stopped(result)
     return 0
 
 
@@ -143,11 +159,20 @@ def run_gpt(args) -> int:
                   seed=args.seed, beat_weight=args.beat_weight, code_noise=args.code_noise,
                   progress=not args.no_progress, compile_model=args.compile,
                   beat_input=args.beat_input, beat_tracker=args.beat_tracker, styles=args.styles,
-                  init=args.init)
+                  init=args.init, time_limit=args.time_limit, workers=args.workers)
     ba = f", BA {r['ba']:.3f}" if "ba" in r else ""
     print(f"step {r['step']}: val CE {r.get('ce_up', float('nan')):.3f}/{r.get('ce_down', float('nan')):.3f}{ba}; "
           f"bundle {r['bundle']}")
+    _say_stopped(r)
     return 0
+
+
+def _say_stopped(result: dict) -> None:
+    from midget.train.loop import stop_message
+
+    message = stop_message(result["step"], result["steps"])
+    if message:
+        print(message)
 
 
 def run_all(args) -> int:
@@ -172,7 +197,8 @@ def run_all(args) -> int:
                   device=args.device, resume=args.resume and (gpt_dir / "checkpoints").is_dir(),
                   cache_dir=args.cache, seed=args.seed, beat_weight=args.beat_weight,
                   code_noise=args.code_noise, progress=not args.no_progress, compile_model=args.compile,
-                  beat_input=args.beat_input, beat_tracker=args.beat_tracker, styles=args.styles)
+                  beat_input=args.beat_input, beat_tracker=args.beat_tracker, styles=args.styles,
+                  workers=args.workers)
     ba = f", BA {r['ba']:.3f}" if "ba" in r else ""
     print(f"stage 2: val CE {r.get('ce_up', float('nan')):.3f}/{r.get('ce_down', float('nan')):.3f}{ba}; "
           f"bundle {r['bundle']}")

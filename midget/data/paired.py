@@ -61,6 +61,36 @@ def music_features(wav: Path, cfg: FeatureConfig, cache_dir: Path) -> np.ndarray
     return feats
 
 
+def _analyse_one(job: tuple) -> None:
+    wav, cfg, cache = job
+    music_features(wav, cfg, cache)
+
+
+def analyse_music(root, splits, cfg: FeatureConfig, cache_dir: Path | None = None, workers: int = 1,
+                  progress: bool = False) -> int:
+    """Write the missing feature caches of the music of `splits` (as `load_paired` would,
+    one file at a time) in `workers` processes; returns how many were missing. Each file's
+    features depend on that file alone, so the caches are the same bytes in any order."""
+    from tqdm import tqdm
+
+    ds = AISTDataset(root)
+    cache = Path(cache_dir) if cache_dir else Path(root) / "features"
+    wavs = {ds.music_path(name) for split in splits for name in ds.names(split)} - {None}
+    todo = sorted(w for w in wavs if not (cache / f"{w.stem}.{config_key(cfg)}.npy").is_file())
+    jobs = [(w, cfg, cache) for w in todo]
+    with tqdm(total=len(jobs), disable=not progress or not jobs, desc="music features", unit="song") as bar:
+        if workers > 1 and len(jobs) > 1:
+            import multiprocessing as mp
+            with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
+                for _ in pool.imap_unordered(_analyse_one, jobs):
+                    bar.update(1)
+        else:
+            for job in jobs:
+                _analyse_one(job)
+                bar.update(1)
+    return len(jobs)
+
+
 def beat_target(beat_frames: np.ndarray, n: int, sigma: float = BEAT_TARGET_SIGMA) -> np.ndarray:
     """(n,) in [0, 1]: exp(-d^2 / (2 sigma^2)), d = frames to the nearest beat (0 with no beats)."""
     if len(beat_frames) == 0:

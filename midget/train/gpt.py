@@ -175,7 +175,7 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
           code_noise: float | None = None, single_step: bool | None = None,
           ablation: AblationConfig | None = None, preset_name: str | None = None,
           compile_model: bool = False, beat_input: bool = False, beat_tracker: str | None = None,
-          styles: bool = False, init=None) -> Run:
+          styles: bool = False, init=None, workers: int = 1, progress: bool = False) -> Run:
     from midget.config import preset
 
     rt = L.setup_runtime(device)
@@ -200,7 +200,7 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
     feat_cache = out / "features" if not _writable(root) else None
     beat_la = lookahead if cfg.gpt.beat_dim else None
     if rt.is_main:  # analyse the music once; other ranks read the cache
-        P.load_paired(root, "val", tc.window, tc.window, cfg.features, feat_cache)
+        P.analyse_music(root, ("train", "val"), cfg.features, feat_cache, workers, progress)
     rt.barrier()
     st = cfg.gpt.styles or None
     train = P.load_paired(root, "train", tc.window, tc.stride, cfg.features, feat_cache, beat_la, st)
@@ -446,22 +446,24 @@ def export(run: Run, metrics: dict) -> Path:
     return path
 
 
-def loop(run: Run, progress: bool = True, log_every: int = 10) -> dict:
+def loop(run: Run, progress: bool = True, log_every: int = 10, time_limit: float | None = None) -> dict:
     tc, rt = run.train_cfg, run.rt
     logger = L.JsonlLogger(run.out / "metrics.jsonl", enabled=rt.is_main)
     bar = L.progress_bar(tc.steps, run.step, progress and rt.is_main,
                          f"gpt {run.cfg.preset} lookahead {run.cfg.gpt.lookahead_codes}")
     last_val: dict = {}
     rate = L.StepRate(run.step, tc.batch)
+    deadline = L.Deadline(time_limit, rt)
     run.model.train()
     while run.step < tc.steps:
         terms = train_step(run)
         run.step += 1
+        last = run.step == tc.steps or deadline.passed()
         bar.update(1)
         bar.set_postfix(**_postfix(terms), refresh=False)
-        if run.step % log_every == 0 or run.step == tc.steps:
+        if run.step % log_every == 0 or last:
             logger.log(step=run.step, split="train", **terms, **rate.read(run.step))
-        if run.step % tc.val_every == 0 or run.step == tc.steps:
+        if run.step % tc.val_every == 0 or last:
             if rt.is_main:
                 last_val = validate(run)
                 logger.log(step=run.step, split="val", **last_val)
@@ -469,9 +471,11 @@ def loop(run: Run, progress: bool = True, log_every: int = 10) -> dict:
                 bar.write(f"step {run.step}: val {summary(last_val)}{ba}")
             rt.barrier()
             rate.pause(run.step)
-        if run.step % tc.ckpt_every == 0 or run.step == tc.steps:
+        if run.step % tc.ckpt_every == 0 or last:
             L.save_run(run)
             rate.pause(run.step)
+        if last:
+            break
     bar.close()
     return last_val
 
@@ -497,7 +501,7 @@ def train_gpt(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None =
               code_noise: float | None = None, progress: bool = True, single_step: bool | None = None,
               ablation: AblationConfig | None = None, preset_name: str | None = None,
               compile_model: bool = False, beat_input: bool = False, beat_tracker: str | None = None,
-              styles: bool = False, init=None) -> dict:
+              styles: bool = False, init=None, time_limit: float | None = None, workers: int = 1) -> dict:
     """Train (or resume) stage 2; returns the last validation metrics and the bundle path.
 
     `ablation` sets the model-structure switches (default: those of the VQ-VAE run); with
@@ -506,14 +510,16 @@ def train_gpt(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None =
     the beat clock's prediction for each chunk (`beatguide.chunk_beat_input`);
     `beat_tracker`: the frontend's beat tracker ("grid" or "pll"; default the VQ-VAE run's);
     `styles`: a style embedding per corpus style (module docstring); `init`: a bundle (name
-    or path) whose extractor, GPT and feature statistics the run starts from (fine-tuning).
+    or path) whose extractor, GPT and feature statistics the run starts from (fine-tuning);
+    `time_limit` (minutes of the loop) makes the step it ends at the last (`L.Deadline`);
+    `workers`: processes that analyse the corpus's music first (`P.analyse_music`).
     """
     run = build(vqvae_run, data, out, lookahead, steps, batch, device, resume, cache_dir, augment,
                 seed, beat_weight, code_noise, single_step, ablation, preset_name, compile_model,
-                beat_input, beat_tracker, styles, init)
+                beat_input, beat_tracker, styles, init, workers, progress)
     try:
-        metrics = loop(run, progress)
+        metrics = loop(run, progress, time_limit=time_limit)
         bundle = export(run, metrics)
     finally:
         L.teardown_runtime(run.rt)
-    return {"step": run.step, "bundle": str(bundle), **metrics}
+    return {"step": run.step, "steps": run.train_cfg.steps, "bundle": str(bundle), **metrics}

@@ -392,6 +392,36 @@ class StepRate:
         self.s_mark, self.t_mark = step, time.perf_counter()
 
 
+class Deadline:
+    """``--time-limit MIN``: the wall-clock minutes a training loop may run from its start.
+    The step at which they have passed becomes the run's last: it is validated, checkpointed
+    and exported like a finished run's, and ``--resume`` (which may grow nothing but the
+    step budget) continues from it. The decision is rank 0's clock, shared under DDP so
+    every process stops at the same step."""
+
+    def __init__(self, minutes: float | None, rt: Runtime):
+        self.rt = rt
+        self.end = None if minutes is None else time.monotonic() + 60.0 * minutes
+
+    def passed(self) -> bool:
+        if self.end is None:
+            return False
+        late = time.monotonic() >= self.end
+        if self.rt.distributed:
+            flag = torch.tensor([float(late)], device=self.rt.device)
+            dist.broadcast(flag, 0)
+            late = bool(flag.item())
+        return late
+
+
+def stop_message(step: int, steps: int) -> str:
+    """What a run stopped by its --time-limit prints (empty for a finished one)."""
+    if step >= steps:
+        return ""
+    return (f"time limit: stopped at step {step} of {steps} (checkpoint and model written; "
+            "the same command with --resume continues)")
+
+
 def progress_bar(total: int, initial: int, enabled: bool, desc: str):
     from tqdm import tqdm
 

@@ -147,27 +147,29 @@ def export(run: Run) -> Path:
     return path
 
 
-def loop(run: Run, progress: bool = True, log_every: int = 10) -> dict:
+def loop(run: Run, progress: bool = True, log_every: int = 10, time_limit: float | None = None) -> dict:
     tc, rt = run.train_cfg, run.rt
     logger = L.JsonlLogger(run.out / "metrics.jsonl", enabled=rt.is_main)
     bar = L.progress_bar(tc.steps, run.step, progress and rt.is_main, f"vqvae {run.cfg.preset}")
     last_val: dict = {}
     rate = L.StepRate(run.step, tc.batch)
+    deadline = L.Deadline(time_limit, rt)
     run.model.train()
     while run.step < tc.steps:
         terms = train_step(run)
         run.step += 1
         stats = [half.quantizer.stats() for half in run.model.halves]
         usage = sum(s["usage"] for s in stats) / len(stats)
+        last = run.step == tc.steps or deadline.passed()
         bar.update(1)
         bar.set_postfix(loss=f"{terms['loss']:.4f}", usage=f"{usage:.0f}%", refresh=False)
-        if run.step % log_every == 0 or run.step == tc.steps:
+        if run.step % log_every == 0 or last:
             names = ("up", "down") if len(stats) == 2 else ("body",)
             codebooks = {f"{kind}_{name}": s[kind] for kind in ("usage", "perplexity")
                          for name, s in zip(names, stats)}
             logger.log(step=run.step, split="train", **terms, **codebooks,
                        **rate.read(run.step), lr=run.optimizer.param_groups[0]["lr"])
-        if run.step % tc.val_every == 0 or run.step == tc.steps:
+        if run.step % tc.val_every == 0 or last:
             if rt.is_main:
                 last_val = validate(run.model, run.val, rt.device)
                 logger.log(step=run.step, split="val", **last_val)
@@ -175,9 +177,11 @@ def loop(run: Run, progress: bool = True, log_every: int = 10) -> dict:
                           f"(world {last_val['mpjpe_world_mm']:.1f} mm), usage {usage:.0f}%")
             rt.barrier()
             rate.pause(run.step)
-        if run.step % tc.ckpt_every == 0 or run.step == tc.steps:
+        if run.step % tc.ckpt_every == 0 or last:
             L.save_run(run)
             rate.pause(run.step)
+        if last:
+            break
     bar.close()
     return last_val
 
@@ -187,19 +191,21 @@ def train_vqvae(preset_name: str, data: str, out, steps: int | None = None, batc
                 seed: int | None = None, progress: bool = True,
                 ablation: AblationConfig | None = None, compile_model: bool = False,
                 pose: str | None = None, contact_weight: float | None = None,
-                encoder_lookahead: bool | None = None, timing_weight: float | None = None) -> dict:
+                encoder_lookahead: bool | None = None, timing_weight: float | None = None,
+                time_limit: float | None = None) -> dict:
     """Train (or resume) a VQ-VAE run; returns the last validation metrics and paths.
+    `time_limit` (minutes of the loop) makes the step it ends at the last (`L.Deadline`).
     `ablation` (default: all switches on) is stored in vqvae.json for stage 2; `pose` and
     `contact_weight` set the preset's ``vqvae.pose`` and ``vqvae.w_contact``, `encoder_lookahead`
     its ``vqvae.encoder_lookahead``, `timing_weight` its ``vqvae.w_timing``."""
     run = build(preset_name, data, out, steps, batch, device, resume, cache_dir, augment, seed, ablation,
                 compile_model, pose, contact_weight, encoder_lookahead, timing_weight)
     try:
-        metrics = loop(run, progress)
+        metrics = loop(run, progress, time_limit=time_limit)
         weights = export(run)
     finally:
         L.teardown_runtime(run.rt)
-    return {"step": run.step, "weights": str(weights), **metrics, "model": run.model}
+    return {"step": run.step, "steps": run.train_cfg.steps, "weights": str(weights), **metrics, "model": run.model}
 
 
 def load_vqvae(run_dir, device: str | torch.device = "cpu") -> MotionVQVAE:
