@@ -48,9 +48,13 @@ def config_key(cfg: FeatureConfig) -> str:
     return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:12]
 
 
+def cache_path(wav: Path, cfg: FeatureConfig, cache_dir: Path) -> Path:
+    return Path(cache_dir) / f"{Path(wav).stem}.{config_key(cfg)}.npy"
+
+
 def music_features(wav: Path, cfg: FeatureConfig, cache_dir: Path) -> np.ndarray:
     """(T, D) frontend features of a music file, cached under cache_dir."""
-    cache = Path(cache_dir) / f"{wav.stem}.{config_key(cfg)}.npy"
+    cache = cache_path(wav, cfg, cache_dir)
     if cache.is_file():
         return np.load(cache, allow_pickle=False)
     feats = MusicFrontend(cfg).extract(wav)
@@ -76,7 +80,7 @@ def analyse_music(root, splits, cfg: FeatureConfig, cache_dir: Path | None = Non
     ds = AISTDataset(root)
     cache = Path(cache_dir) if cache_dir else Path(root) / "features"
     wavs = {ds.music_path(name) for split in splits for name in ds.names(split)} - {None}
-    todo = sorted(w for w in wavs if not (cache / f"{w.stem}.{config_key(cfg)}.npy").is_file())
+    todo = sorted(w for w in wavs if not cache_path(w, cfg, cache).is_file())
     jobs = [(w, cfg, cache) for w in todo]
     with tqdm(total=len(jobs), disable=not progress or not jobs, desc="music features", unit="song") as bar:
         if workers > 1 and len(jobs) > 1:
