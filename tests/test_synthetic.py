@@ -275,3 +275,14 @@ def test_cli_writes_a_corpus(tmp_path, capsys):
     assert len(list((tmp_path / "c" / "motions").glob("gLT_*.pkl"))) == 2
     assert main(["data", "synth", "--out", str(tmp_path / "d"), "--count", "2", "--styles", "polka"]) == 2
     assert "unknown style" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_corpus_in_processes_is_the_same_bytes_as_in_one(tmp_path):
+    from midget.data.synth.corpus import generate_corpus
+
+    one = generate_corpus(tmp_path / "one", 6, 4.0, 0, progress=False)
+    two = generate_corpus(tmp_path / "two", 6, 4.0, 0, progress=False, workers=2)
+    files = sorted(p.relative_to(one) for p in one.rglob("*") if p.is_file())
+    assert files == sorted(p.relative_to(two) for p in two.rglob("*") if p.is_file()) and len(files) > 10
+    assert all((one / f).read_bytes() == (two / f).read_bytes() for f in files)

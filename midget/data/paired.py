@@ -31,6 +31,7 @@ from midget.config import CODE_FRAMES, FeatureConfig
 from midget.data import windows as W
 from midget.data.aistpp import AISTDataset
 from midget.data.mix import window_probabilities
+from midget.data.parallel import run_each
 from midget.errors import MidgetError
 from midget.metrics.beats import beat_frames_from_flags, load_beats_json
 
@@ -83,15 +84,7 @@ def analyse_music(root, splits, cfg: FeatureConfig, cache_dir: Path | None = Non
     todo = sorted(w for w in wavs if not cache_path(w, cfg, cache).is_file())
     jobs = [(w, cfg, cache) for w in todo]
     with tqdm(total=len(jobs), disable=not progress or not jobs, desc="music features", unit="song") as bar:
-        if workers > 1 and len(jobs) > 1:
-            import multiprocessing as mp
-            with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
-                for _ in pool.imap_unordered(_analyse_one, jobs):
-                    bar.update(1)
-        else:
-            for job in jobs:
-                _analyse_one(job)
-                bar.update(1)
+        run_each(_analyse_one, jobs, workers, bar)
     return len(jobs)
 
 

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from midget.data.aistpp import write_splits
+from midget.data.parallel import run_each
 from midget.data.synth import choreo, music
 from midget.errors import MidgetError
 
@@ -158,15 +159,7 @@ def generate_corpus(out_dir, count: int, seconds: float, seed: int, styles=None,
         by_track.setdefault(r["track"], []).append(r)
     jobs = [(out, int(seed), float(seconds), track, group) for track, group in by_track.items()]
     bar = progress_bar(n_tracks, progress)
-    if workers > 1 and len(jobs) > 1:
-        import multiprocessing as mp
-        with mp.get_context("spawn").Pool(workers) as pool:
-            for _ in pool.imap_unordered(_write_track, jobs):
-                bar.update(1)
-    else:
-        for job in jobs:
-            _write_track(job)
-            bar.update(1)
+    run_each(_write_track, jobs, workers, bar)
     bar.close()
 
     split = _splits(n_tracks, int(seed))
