@@ -26,8 +26,8 @@ import time
 
 import numpy as np
 
-from midget.smoothing import SMOOTH
 from midget.errors import MidgetError
+from midget.options import GenerationOptions
 
 
 def random_bundle(preset_name: str):
@@ -67,12 +67,11 @@ def song_source(seconds: float, path: str | None = None, blocksize: int = 256, s
 
 
 def bench_live(bundle, seconds: float = 60.0, blocksize: int = 256, sr: int = 48000,
-               beat_guide: int | None = None, path: str | None = None, dancers: int = 1,
-               foot_lock: bool = True, smooth: float = SMOOTH) -> dict:
+               options: GenerationOptions | None = None, path: str | None = None) -> dict:
     from app.engine import Engine
 
     src = song_source(seconds, path, blocksize, sr)
-    eng = Engine(bundle, src, beat_guide=beat_guide, dancers=dancers, foot_lock=foot_lock, smooth=smooth)
+    eng = Engine(bundle, src, options)
     trail = []
     eng.start()
     try:
@@ -85,7 +84,7 @@ def bench_live(bundle, seconds: float = 60.0, blocksize: int = 256, sr: int = 48
         eng.stop()
     s = eng.stats
     lat_a = eng.recent_latencies_ms()  # the last 512 chunks: all of them for a minute of audio
-    return {"seconds": eng.audio_time, "blocksize": blocksize, "sr": src.samplerate, "dancers": dancers,
+    return {"seconds": eng.audio_time, "blocksize": blocksize, "sr": src.samplerate, "dancers": eng.session.n,
             "steps": s.steps,
             "latency_ms_p50": float(np.percentile(lat_a, 50)), "latency_ms_p99": float(np.percentile(lat_a, 99)),
             "latency_ms_max": float(lat_a.max()), "step_ms_p50": s.step_ms_p50, "step_ms_p99": s.step_ms_p99,

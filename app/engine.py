@@ -58,9 +58,9 @@ from midget import skeleton as sk
 from midget.audio.features import bpm_of
 from midget.bundle import Bundle
 from midget.config import CODE_FRAMES, FPS
-from midget.smoothing import SMOOTH
 from midget.errors import MidgetError
 from midget.generate import DanceSession, PoseChunk
+from midget.options import GenerationOptions
 
 
 def interpolate_pose(rot_a: np.ndarray, rot_b: np.ndarray, root_a: np.ndarray, root_b: np.ndarray,
@@ -198,16 +198,12 @@ class EngineStats:
 class Engine:
     """Runs a DanceSession on a source in a worker thread (or in virtual time)."""
 
-    def __init__(self, bundle: Bundle, source, dancers: int = 1, seed: int = 0,
-                 temperature: float = 1.0, top_k: int | None = None, beat_guide: int | None = None,
-                 display_delay_s: float | None = None, max_backlog_s: float = 0.25,
-                 on_chunk=None, foot_lock: bool = True, style: str | None = None, smooth: float = SMOOTH):
+    def __init__(self, bundle: Bundle, source, options: GenerationOptions | None = None,
+                 display_delay_s: float | None = None, max_backlog_s: float = 0.25, on_chunk=None):
         self.bundle, self.source = bundle, source
-        self.session = DanceSession(bundle, seed=seed, temperature=temperature, top_k=top_k,
-                                    dancers=dancers, beat_guide=beat_guide, foot_lock=foot_lock, style=style,
-                                    smooth=smooth)
+        self.session = DanceSession(bundle, options)
         self.rigged = bundle.cfg.vqvae.pose == "rotations"   # chunks bring their local rotations
-        self.timeline = Timeline(dancers, rotations=self.rigged)
+        self.timeline = Timeline(self.session.n, rotations=self.rigged)
         # the session starts at the ring's read position: an engine built mid-stream
         # (another model) keeps the dance on the audio clock
         self._consumed = source.ring.read_pos      # samples of the clock fed to the session
@@ -427,7 +423,8 @@ class Engine:
             self.session.set_style(style)
 
     def set_temperature(self, t: float) -> None:
-        self.session.temperature = max(0.0, float(t))
+        with self._lock:
+            self.session.set_temperature(t)
 
     def set_dancers(self, n: int) -> None:
         with self._lock:

@@ -17,15 +17,16 @@ import contextlib
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from app.audio_input import open_live_source
 from app.engine import Engine
 from app.hud import HudState, beat_flash
 from midget.bundle import available, load_bundle
-from midget.smoothing import SMOOTH
 from midget.device import resolve_device
 from midget.errors import MidgetError
+from midget.options import GenerationOptions
+from midget.style import AUTO, check_style
 
 TEMP_STEP = 0.1
 
@@ -34,14 +35,8 @@ TEMP_STEP = 0.1
 class LiveOptions:
     input: str = "mic"
     bundle: str = "default"
-    seed: int = 0
-    temperature: float = 1.0
-    top_k: int | None = None
-    beat_guide: int | None = None   # draws a step; None: the model's own (midget.bundle.default_beat_guide)
-    foot_lock: bool = True          # planted feet pinned in what is shown, sent and recorded
-    smooth: float = SMOOTH          # causal smoothing of the same (midget/smoothing.py; 0: off)
-    dance_style: str | None = None  # a style name of the model, "auto" or None (midget/style.py); `y` cycles
-    dancers: int = 1
+    dance: GenerationOptions = field(default_factory=GenerationOptions)  # how it dances (midget/options.py);
+                                   # the keys change seed, temperature, dancers and style (`y`) in the show
     playback: bool = True
     blocksize: int = 256
     latency: str | float = "low"
@@ -50,13 +45,12 @@ class LiveOptions:
     height: int = 720
     vmc: str | None = None
     osc: str | None = None
-    style: object = None
+    palette: object = None         # the preview's look (app.renderer.Palette; None: its defaults)
     record: str | None = None      # record from the start; sessions go under this directory
     device: object = "auto"        # where the models run (midget.device.resolve_device)
-    precision: str = "fp32"        # GPT arithmetic (Bundle.set_precision)
     compile: bool = False          # compiled model steps (Bundle.compile_step), built before the show
     fps: float = 60.0              # the preview's frame rate cap (the display's refresh rate if lower)
-    window_process: bool = True    # draw in a process of its own (app.renderer.WindowProcess)
+    window_process: bool = True    # draw in a process of its own (app.window.WindowProcess)
     window_nice: int = 5           # that process's CPU priority below the show's (os.nice)
     gl_threads: int | None = None  # Mesa llvmpipe's rasteriser threads there (None: Mesa's default)
     yield_to_steps: bool = True    # hold a frame back that would be drawn while a step runs
@@ -92,14 +86,11 @@ class LiveApp:
     def __init__(self, opts: LiveOptions, source=None):
         self.opts = opts
         self.device = resolve_device(opts.device)
-        self.bundle = self._load(opts.bundle, opts.dancers)
-        from midget.style import check_style
-        self.dance_style = check_style(opts.dance_style, tuple(self.bundle.cfg.gpt.styles))
+        self.bundle = self._load(opts.bundle, opts.dance.dancers)
+        self.dance_style = check_style(opts.dance.style, tuple(self.bundle.cfg.gpt.styles))
         self.source = source or open_live_source(opts.input, playback=opts.playback,
                                                  blocksize=opts.blocksize, latency=opts.latency)
-        self.engine = Engine(self.bundle, self.source, dancers=opts.dancers, seed=opts.seed,
-                             temperature=opts.temperature, top_k=opts.top_k, beat_guide=opts.beat_guide,
-                             foot_lock=opts.foot_lock, style=self.dance_style, smooth=opts.smooth)
+        self.engine = Engine(self.bundle, self.source, opts.dance)
         self.senders = []
         if opts.vmc:
             from app.vmc import VMCSender
@@ -159,7 +150,6 @@ class LiveApp:
         if not styles:
             self.say(f"model {self.bundle.name} has no styles (trained without --styles)")
             return
-        from midget.style import AUTO
         order = [AUTO, *styles] if self.engine.session.follower is not None else list(styles)  # auto needs a profile
         current = self.dance_style if self.dance_style in order else AUTO
         self.dance_style = order[(order.index(current) + 1) % len(order)]
@@ -167,11 +157,11 @@ class LiveApp:
         self.say(f"style {self.dance_style}")
 
     def _load(self, name: str, dancers: int):
-        bundle = load_bundle(name, device=self.device, precision=self.opts.precision)
+        bundle = load_bundle(name, device=self.device, precision=self.opts.dance.precision)
         if self.opts.compile:
             from midget.generate import warm_up
             print(f"compiling the steps of model {bundle.name} for {dancers} dancer(s) ...", flush=True)
-            warm_up(bundle.compile_step(), dancers, self.opts.beat_guide)
+            warm_up(bundle.compile_step(), self.opts.dance.replace(dancers=dancers))
         return bundle
 
     def switch_bundle(self, name: str) -> None:
@@ -207,10 +197,10 @@ class LiveApp:
         with self._new_recording_around():  # a session has one model and one audio clock
             self.engine.stop()
             self.bundle = job.result
-            self.engine = Engine(self.bundle, self.source, dancers=self.engine.session.n, seed=self.opts.seed,
-                                 temperature=self.engine.session.temperature, top_k=self.opts.top_k,
-                                 beat_guide=self.opts.beat_guide, foot_lock=self.opts.foot_lock,
-                                 style=self.dance_style, smooth=self.opts.smooth)
+            # the show's settings as they are now, and the new model's own guidance
+            sess = self.engine.session
+            self.engine = Engine(self.bundle, self.source, self.opts.dance.replace(
+                dancers=sess.n, temperature=sess.temperature, style=self.dance_style))
             self.engine.start()
         self.say(f"model {job.name}{note}")
         return True
@@ -266,7 +256,7 @@ class LiveApp:
         return HudState(bpm=s.bpm or None, beat_flash=beat_flash(s.beat_phase),
                         style=sess.style, style_auto=sess.auto_style,
                         latency_ms=s.latency_ms_p99 or None, load=s.load or None,
-                        dancers=self.engine.session.n, temperature=self.engine.session.temperature,
+                        dancers=sess.n, temperature=sess.temperature,
                         recording=recording, paused=self.engine.paused, message=msg, fps=self.fps(),
                         xruns=s.overflows + s.gaps, skipped=s.dropped, late=s.late_frames,
                         resets=s.errors + s.bad_chunks, input_lost=not getattr(self.source, "ok", True))
@@ -306,14 +296,14 @@ class LiveApp:
 
     def open_window(self):
         """The preview window: in a process of its own (`opts.window_process`) or in this one."""
-        from app.renderer import Window, WindowProcess
+        from app.window import Window, WindowProcess  # here: glfw and moderngl load only for a window
 
         o = self.opts
         if o.window_process:
-            return WindowProcess(o.width, o.height, on_key=self.on_key, style=o.style,
+            return WindowProcess(o.width, o.height, on_key=self.on_key, palette=o.palette,
                                  fullscreen=o.fullscreen, fps=o.fps, nice=o.window_nice,
                                  gl_threads=o.gl_threads)
-        return Window(o.width, o.height, on_key=self.on_key, style=o.style, fullscreen=o.fullscreen,
+        return Window(o.width, o.height, on_key=self.on_key, palette=o.palette, fullscreen=o.fullscreen,
                       fps=o.fps)
 
     def run(self, until_s: float | None = None) -> int:

@@ -281,12 +281,12 @@ class Recorder:
 
     def manifest(self) -> dict:
         eng, sess = self.engine, self.engine.session
+        o = sess.options
         return {"format": FORMAT, "version": __version__,
                 "started": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
-                "bundle": eng.bundle.name, "seed": sess.seed, "temperature": sess.temperature,
-                "top_k": sess.top_k, "beat_guide": sess.beat_guide, "dancers": sess.n,
-                "smooth": 0.0 if sess.smoother is None else sess.smoother.smoothing,
-                "foot_lock": sess.footlock is not None,
+                "bundle": eng.bundle.name, "seed": o.seed, "temperature": o.temperature,
+                "top_k": o.top_k, "beat_guide": o.beat_guide, "dancers": o.dancers,
+                "smooth": o.smooth, "foot_lock": o.foot_lock,
                 "lookahead_codes": sess.lookahead,
                 "style": "auto" if sess.auto_style else sess.style, "styles": list(sess.styles),
                 "samplerate": int(eng.source.samplerate), "fps": FPS, "settings": self.settings}

@@ -1,14 +1,20 @@
-"""OpenGL skeleton renderer: dancers on a floor, windowed (glfw) or headless (EGL).
+"""OpenGL skeleton renderer: dancers on a floor, into a window's framebuffer or headless (EGL).
 
-One `Renderer` draws one frame from joint positions: bones as instanced
-cylinders, joints as instanced spheres, a floor grid with the dancers' soft
-shadows, and an optional HUD. The same class draws into a glfw window (`Window`)
-or into an offscreen framebuffer made through EGL (`Renderer.headless`), so the
-preview and video export share every line of drawing code.
+One `Renderer` draws one frame from joint positions: a floor grid with the
+dancers' soft shadows, the dancers, and an optional HUD. The same class draws into
+the preview window (app/window.py, `Window`) or into an offscreen framebuffer made
+through EGL (`Renderer.headless`), so the preview and video export share every
+line of drawing code.
+
+The dancers themselves are drawn by a `SkeletonDrawer` (bones as instanced
+cylinders, joints as instanced spheres) that `Renderer.draw` calls between the
+floor and the HUD; the composition around it (camera, floor, grid, shadows, HUD)
+does not depend on how a dancer looks, and the blob shadows follow the placed
+joints (`shadow_casters`).
 
 Coordinates: poses are (24, 3) SMPL joints in metres, y-up. The renderer places
-dancer i at an x offset (side by side, `Style.spacing` apart unless the caller
-gives offsets) and moves the floor to y = 0: either the fixed `Style.floor_y` or,
+dancer i at an x offset (side by side, `Palette.spacing` apart unless the caller
+gives offsets) and moves the floor to y = 0: either the fixed `Palette.floor_y` or,
 when that is None, a floor that follows the lowest joint (drops at once, rises
 slowly, so jumps leave the ground). `Renderer.place` returns exactly the
 positions drawn, which `Camera.project` maps to pixels.
@@ -30,14 +36,9 @@ from __future__ import annotations
 import ctypes
 import importlib.util
 import math
-import os
-import socket
-import subprocess
-import sys
-import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from importlib import resources
-from typing import Callable, Sequence
+from typing import Sequence
 
 import moderngl
 import numpy as np
@@ -80,7 +81,7 @@ _SCALE = np.array([
     0.85, 0.85,  # feet
     1.1,        # neck
     1.1, 1.1,   # collars
-    1.0,        # head (its sphere is `Style.head_radius`)
+    1.0,        # head (its sphere is `Palette.head_radius`)
     1.05, 1.05,  # shoulders
     1.0, 1.0,   # elbows
     0.9, 0.9,   # wrists
@@ -93,7 +94,7 @@ SHADOW_SOFT = 0.06  # blur radius (m) of a shadow lying on the floor, beyond the
 SHADOW_SCALE = 2    # the shadows' light is drawn at 1/SHADOW_SCALE of the frame's resolution
 GRID_PIECES = 12    # pieces per grid line (the fade towards the floor's rim follows them)
 
-DEFAULT_PALETTE = (
+DEFAULT_DANCER_COLORS = (
     (1.0, 0.55, 0.15),   # orange
     (0.2, 0.7, 1.0),     # sky blue
     (0.95, 0.3, 0.7),    # magenta
@@ -121,13 +122,13 @@ def parse_color(text: str) -> tuple[float, float, float]:
 
 
 @dataclass
-class Style:
+class Palette:
     """Look of the scene; colours are RGB in 0..1 (background and dancers can be keyed)."""
 
     background: tuple[float, float, float] = (0.05, 0.05, 0.07)
     floor: tuple[float, float, float] = (0.19, 0.2, 0.23)
     grid: tuple[float, float, float] = (0.32, 0.33, 0.38)
-    palette: tuple[tuple[float, float, float], ...] = DEFAULT_PALETTE
+    dancers: tuple[tuple[float, float, float], ...] = DEFAULT_DANCER_COLORS   # cycled over the dancers
     spacing: float = 1.3          # metres between neighbouring dancers
     bone_radius: float = 0.032    # metres, scaled per bone
     joint_radius: float = 0.04
@@ -342,28 +343,133 @@ def _mat(m: np.ndarray) -> bytes:
     return np.ascontiguousarray(m.T, dtype="f4").tobytes()
 
 
-# ----------------------------------------------------------------------------- renderer
+# ----------------------------------------------------------------------------- dancers
 
 BONE_FMT = "3f 3f 1f 3f/i"   # a, b, radius, colour
 JOINT_FMT = "3f 1f 3f/i"     # centre, radius, colour
 SHADOW_FMT = "3f 3f 1f/i"    # a, b, radius
+_BONE_PARENT = np.array([p for p, _ in BONES])
+_BONE_CHILD = np.array([c for _, c in BONES])
 
+
+def joint_radii(palette: Palette) -> np.ndarray:
+    """Radius (24,) float32 of each joint's sphere: `_SCALE` of the joint radius, the head its own."""
+    radii = (_SCALE * palette.joint_radius).astype("f4")
+    radii[HEAD] = palette.head_radius
+    return radii
+
+
+def shadow_casters(placed: list[np.ndarray], palette: Palette) -> np.ndarray:
+    """What casts the blob shadows of placed dancers (at least one), (K, 7): a, b, radius:
+    each bone (as thick as its thicker joint), the head, and a wide contact shadow between
+    the ankles. They follow the joints, whatever draws the dancers' bodies."""
+    radii = joint_radii(palette)
+    shadows = []
+    for pos in placed:
+        pos = pos.astype("f4")
+        r_cast = np.maximum(radii[_BONE_PARENT], radii[_BONE_CHILD])[:, None]
+        shadows.append(np.hstack([pos[_BONE_PARENT], pos[_BONE_CHILD], r_cast]))
+        shadows.append(np.hstack([pos[HEAD], pos[HEAD], radii[HEAD:HEAD + 1]])[None])
+        # A wide contact shadow between the ankles grounds the feet.
+        shadows.append(np.hstack([pos[7], pos[8], [FEET_SHADOW]])[None])
+    return np.concatenate(shadows)
+
+
+class SkeletonDrawer:
+    """The dancers as their skeletons: a lit cylinder per bone and a lit sphere per joint in
+    the dancer's colour, two instanced draws for all dancers together.
+
+    This is the part of a frame that depends on how a dancer looks; `Renderer.draw` composes
+    the rest around it. What it asks of a way of drawing dancers: `update(placed, colors,
+    palette)` with the frame's joints as `Renderer.place` returns them and one RGB per
+    dancer, then `draw(view, proj)` into the bound framebuffer, after the floor and its
+    shadows and before the HUD, setting (and resetting) its own depth test and culling.
+    """
+
+    def __init__(self, ctx: moderngl.Context, programs: dict[str, moderngl.Program]):
+        self.ctx = ctx
+        self.programs = programs
+        cyl_v, cyl_i = cylinder_mesh()
+        sph_v, sph_i = sphere_mesh()
+        self._cyl = (ctx.buffer(cyl_v.tobytes()), ctx.buffer(cyl_i.tobytes()))
+        self._sph = (ctx.buffer(sph_v.tobytes()), ctx.buffer(sph_i.tobytes()))
+        self._capacity = self._n = 0
+        self._reserve(4)
+
+    def _reserve(self, dancers: int) -> None:
+        """Make the per-instance buffers hold at least `dancers` dancers."""
+        if dancers <= self._capacity:
+            return
+        if self._capacity:
+            for obj in (self._bone_vao, self._joint_vao, self._bone_buf, self._joint_buf):
+                obj.release()
+        self._capacity = cap = max(dancers, 2 * self._capacity)
+        self._bone_buf = self.ctx.buffer(reserve=cap * len(BONES) * 10 * 4)
+        self._joint_buf = self.ctx.buffer(reserve=cap * NUM_JOINTS * 7 * 4)
+        p = self.programs
+        self._bone_vao = self.ctx.vertex_array(
+            p["bone"], [(self._cyl[0], "3f", "in_pos"),
+                        (self._bone_buf, BONE_FMT, "in_a", "in_b", "in_radius", "in_color")],
+            index_buffer=self._cyl[1])
+        self._joint_vao = self.ctx.vertex_array(
+            p["joint"], [(self._sph[0], "3f", "in_pos"),
+                         (self._joint_buf, JOINT_FMT, "in_center", "in_radius", "in_color")],
+            index_buffer=self._sph[1])
+
+    def update(self, placed: list[np.ndarray], colors, palette: Palette) -> None:
+        """This frame's dancers: placed joints (24, 3) each and one RGB each."""
+        n = len(placed)
+        self._reserve(n)
+        radii = joint_radii(palette)
+        r_bone = (_SCALE[_BONE_CHILD] * palette.bone_radius)[:, None]
+        bones, joints = [], []
+        for pos, col in zip(placed, colors):
+            pos = pos.astype("f4")
+            col = np.broadcast_to(np.asarray(col, dtype="f4"), (NUM_JOINTS, 3))
+            bones.append(np.hstack([pos[_BONE_PARENT], pos[_BONE_CHILD], r_bone, col[: len(BONES)]]))
+            joints.append(np.hstack([pos, radii[:, None], col]))
+        self._n = n
+        if n:
+            self._bone_buf.write(np.concatenate(bones).astype("f4").tobytes())
+            self._joint_buf.write(np.concatenate(joints).astype("f4").tobytes())
+
+    def draw(self, view: np.ndarray, proj: np.ndarray) -> None:
+        """The bones and joints, lit from `LIGHT_DIR`, depth-tested, back faces culled."""
+        if not self._n:
+            return
+        light = view[:3, :3] @ LIGHT_DIR
+        up = view[:3, :3] @ np.array([0.0, 1.0, 0.0])
+        view_b, proj_b = _mat(view), _mat(proj)
+        self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+        for name, vao, count in (("bone", self._bone_vao, len(BONES)),
+                                 ("joint", self._joint_vao, NUM_JOINTS)):
+            prog = self.programs[name]
+            prog["u_view"].write(view_b)
+            prog["u_proj"].write(proj_b)
+            prog["u_light_dir"].value = tuple(light)
+            prog["u_up"].value = tuple(up)
+            vao.render(moderngl.TRIANGLES, instances=self._n * count)
+        self.ctx.disable(moderngl.CULL_FACE | moderngl.DEPTH_TEST)
+
+
+# ----------------------------------------------------------------------------- renderer
 
 class Renderer:
-    """Draws dancers, floor, shadows and HUD into a framebuffer of a moderngl context."""
+    """Composes a frame into a framebuffer of a moderngl context: the camera, the floor and
+    its grid, the dancers' shadows, the dancers (`dancer_drawer`, a `SkeletonDrawer`) and
+    the HUD."""
 
-    def __init__(self, ctx: moderngl.Context, size: tuple[int, int], style: Style | None = None,
+    def __init__(self, ctx: moderngl.Context, size: tuple[int, int], palette: Palette | None = None,
                  camera: Camera | None = None, framebuffer: moderngl.Framebuffer | None = None):
         self.ctx = ctx
-        self.style = style or Style()
+        self.palette = palette or Palette()
         self.camera = camera or Camera()
         self.framebuffer = framebuffer if framebuffer is not None else ctx.screen
         self.width, self.height = int(size[0]), int(size[1])
         self.programs = {name: load_program(ctx, name) for name in PROGRAMS}
         self.hud = HudRenderer(ctx, self.programs["hud"])
         self.floor = FloorTracker()
-        self._capacity = 0
-        self._n = self._shadow_count = 0
+        self._shadow_capacity = self._shadow_count = 0
         self._owns_context = False  # set by `headless`, which also owns offscreen buffers
         self._samples = 0
         self._offscreen: list = []
@@ -371,16 +477,13 @@ class Renderer:
         self._shadow_rect: tuple[float, float, float, float] | None = None
         self._build_static()
         self._make_light_target()
-        self._reserve(4)
+        self._reserve_shadows(4 * (len(BONES) + 2))
+        self.dancer_drawer = SkeletonDrawer(ctx, self.programs)
 
     # -------------------------------------------------------------- setup
 
     def _build_static(self) -> None:
         ctx = self.ctx
-        cyl_v, cyl_i = cylinder_mesh()
-        sph_v, sph_i = sphere_mesh()
-        self._cyl = (ctx.buffer(cyl_v.tobytes()), ctx.buffer(cyl_i.tobytes()))
-        self._sph = (ctx.buffer(sph_v.tobytes()), ctx.buffer(sph_i.tobytes()))
         disc_v, disc_i = disc_mesh()
         self._disc = (ctx.buffer(disc_v.tobytes()), ctx.buffer(disc_i.tobytes()))
         corners = np.array([-1, -1, 1, -1, -1, 1, 1, 1], dtype="f4")
@@ -401,34 +504,21 @@ class Renderer:
         self._light.repeat_x = self._light.repeat_y = False
         self._light_fbo = self.ctx.framebuffer([self._light])
 
-    def _reserve(self, dancers: int) -> None:
-        """Make the per-instance buffers hold at least `dancers` dancers."""
-        if dancers <= self._capacity:
+    def _reserve_shadows(self, casters: int) -> None:
+        """Make the shadow casters' per-instance buffer hold at least `casters`."""
+        if casters <= self._shadow_capacity:
             return
-        if self._capacity:
-            for obj in (self._bone_vao, self._joint_vao, self._shadow_vao,
-                        self._bone_buf, self._joint_buf, self._shadow_buf):
-                obj.release()
-        self._capacity = cap = max(dancers, 2 * self._capacity)
-        nb, nj = len(BONES), NUM_JOINTS
-        self._bone_buf = self.ctx.buffer(reserve=cap * nb * 10 * 4)
-        self._joint_buf = self.ctx.buffer(reserve=cap * nj * 7 * 4)
-        self._shadow_buf = self.ctx.buffer(reserve=cap * (nb + 2) * 7 * 4)
-        p = self.programs
-        self._bone_vao = self.ctx.vertex_array(
-            p["bone"], [(self._cyl[0], "3f", "in_pos"),
-                        (self._bone_buf, BONE_FMT, "in_a", "in_b", "in_radius", "in_color")],
-            index_buffer=self._cyl[1])
-        self._joint_vao = self.ctx.vertex_array(
-            p["joint"], [(self._sph[0], "3f", "in_pos"),
-                         (self._joint_buf, JOINT_FMT, "in_center", "in_radius", "in_color")],
-            index_buffer=self._sph[1])
+        if self._shadow_capacity:
+            self._shadow_vao.release()
+            self._shadow_buf.release()
+        self._shadow_capacity = cap = max(casters, 2 * self._shadow_capacity)
+        self._shadow_buf = self.ctx.buffer(reserve=cap * 7 * 4)
         self._shadow_vao = self.ctx.vertex_array(
-            p["shadow"], [(self._corners, "2f", "in_corner"),
-                          (self._shadow_buf, SHADOW_FMT, "in_a", "in_b", "in_radius")])
+            self.programs["shadow"], [(self._corners, "2f", "in_corner"),
+                                      (self._shadow_buf, SHADOW_FMT, "in_a", "in_b", "in_radius")])
 
     @classmethod
-    def headless(cls, width: int, height: int, style: Style | None = None,
+    def headless(cls, width: int, height: int, palette: Palette | None = None,
                  camera: Camera | None = None, samples: int = 0) -> "Renderer":
         """A renderer on an offscreen EGL context (no display needed); read frames with `read_rgb`."""
         try:
@@ -437,7 +527,7 @@ class Renderer:
             msg = " ".join(str(exc).split()) or type(exc).__name__
             raise MidgetError(f"OpenGL through EGL is not available ({msg}); "
                               "install Mesa's EGL (Debian: libegl1 libegl-mesa0 libgl1-mesa-dri)") from None
-        renderer = cls(ctx, (width, height), style, camera, framebuffer=None)
+        renderer = cls(ctx, (width, height), palette, camera, framebuffer=None)
         renderer._owns_context = True
         renderer._samples = samples
         renderer._make_offscreen(width, height)
@@ -477,8 +567,8 @@ class Renderer:
         """Joint positions as drawn: pose i moved by x offset i, floor moved to y = 0.
 
         poses: list of (24, 3) arrays (metres, y-up). offsets: x offset per dancer,
-        or None for `dancer_offsets(len(poses), style.spacing)`. Updates the floor
-        tracker when `style.floor_y` is None.
+        or None for `dancer_offsets(len(poses), palette.spacing)`. Updates the floor
+        tracker when `palette.floor_y` is None.
         """
         arrs = []
         for i, pose in enumerate(poses):
@@ -489,15 +579,15 @@ class Renderer:
                 raise MidgetError(f"dancer {i}: pose has NaN or infinite coordinates")
             arrs.append(a)
         if offsets is None:
-            offsets = dancer_offsets(len(arrs), self.style.spacing)
+            offsets = dancer_offsets(len(arrs), self.palette.spacing)
         elif len(offsets) != len(arrs):
             raise MidgetError(f"{len(offsets)} offsets given for {len(arrs)} dancers")
         floor = self._floor(arrs)
         return [a + np.array([off, -floor, 0.0]) for a, off in zip(arrs, offsets)]
 
     def _floor(self, poses: list[np.ndarray]) -> float:
-        if self.style.floor_y is not None:
-            return float(self.style.floor_y)
+        if self.palette.floor_y is not None:
+            return float(self.palette.floor_y)
         if not poses:
             return self.floor.height or 0.0
         return self.floor.update(min(float(p[:, 1].min()) for p in poses))
@@ -505,45 +595,30 @@ class Renderer:
     def dancer_colors(self, n: int, colors=None) -> list[tuple[float, float, float]]:
         """Colour of each of n dancers: the given ones, else the palette in turn."""
         if colors is None:
-            pal = self.style.palette
-            return [tuple(pal[i % len(pal)]) for i in range(n)]
+            cycle = self.palette.dancers
+            return [tuple(cycle[i % len(cycle)]) for i in range(n)]
         if len(colors) != n:
             raise MidgetError(f"{len(colors)} colours given for {n} dancers")
         return [tuple(float(c) for c in col) for col in colors]
 
-    def _fill_instances(self, placed: list[np.ndarray], colors) -> None:
-        st = self.style
-        n = len(placed)
-        self._reserve(n)
-        parent = np.array([p for p, _ in BONES])
-        child = np.array([c for _, c in BONES])
-        radii = (_SCALE * st.joint_radius).astype("f4")
-        radii[HEAD] = st.head_radius
-        bones, joints, shadows = [], [], []
-        for pos, col in zip(placed, colors):
-            pos = pos.astype("f4")
-            col = np.broadcast_to(np.asarray(col, dtype="f4"), (NUM_JOINTS, 3))
-            r_bone = (_SCALE[child] * st.bone_radius)[:, None]
-            bones.append(np.hstack([pos[parent], pos[child], r_bone, col[: len(BONES)]]))
-            joints.append(np.hstack([pos, radii[:, None], col]))
-            r_cast = np.maximum(radii[parent], radii[child])[:, None]
-            shadows.append(np.hstack([pos[parent], pos[child], r_cast]))
-            shadows.append(np.hstack([pos[HEAD], pos[HEAD], radii[HEAD:HEAD + 1]])[None])
-            # A wide contact shadow between the ankles grounds the feet.
-            shadows.append(np.hstack([pos[7], pos[8], [FEET_SHADOW]])[None])
-        self._n = n
+    def _cast_shadows(self, placed: list[np.ndarray]) -> None:
+        """The placed dancers' shadow casters into their buffer, and the floor rectangle
+        they can darken."""
         self._shadow_count = 0
         self._shadow_rect = None
-        if n:
-            self._bone_buf.write(np.concatenate(bones).astype("f4").tobytes())
-            self._joint_buf.write(np.concatenate(joints).astype("f4").tobytes())
-            casters = np.concatenate(shadows)
-            # A segment whose lower end is above the reach casts nothing: skip its quad.
-            low = np.minimum(casters[:, 1], casters[:, 4])
-            casters = casters[low < st.shadow_reach]
-            self._shadow_count = len(casters)
-            self._shadow_buf.write(casters.astype("f4").tobytes())
-            self._shadow_rect = shadow_rect(casters, st.shadow_blur)
+        if not placed:
+            return
+        pal = self.palette
+        casters = shadow_casters(placed, pal)
+        # A segment whose lower end is above the reach casts nothing: skip its quad.
+        low = np.minimum(casters[:, 1], casters[:, 4])
+        casters = casters[low < pal.shadow_reach]
+        if not len(casters):          # every dancer above the reach: no shadow pass
+            return
+        self._reserve_shadows(len(casters))
+        self._shadow_count = len(casters)
+        self._shadow_buf.write(casters.astype("f4").tobytes())
+        self._shadow_rect = shadow_rect(casters, pal.shadow_blur)
 
     # -------------------------------------------------------------- drawing
 
@@ -553,10 +628,11 @@ class Renderer:
 
         Passes: the shadows' light into the half-resolution light target, then into
         the frame the floor, its grid lines, the shadows multiplied over both, the
-        dancers and the HUD.
+        dancers (`dancer_drawer`) and the HUD.
         """
         placed = self.place(poses, offsets)
-        self._fill_instances(placed, self.dancer_colors(len(placed), colors))
+        self.dancer_drawer.update(placed, self.dancer_colors(len(placed), colors), self.palette)
+        self._cast_shadows(placed)
         cam = self.camera
         view, proj = cam.view(), cam.projection(self.width / self.height)
         view_proj = _mat(proj @ view)
@@ -565,33 +641,33 @@ class Renderer:
         shadows = self._draw_shadow_light(view_proj)
         self.framebuffer.use()
         ctx.viewport = (0, 0, self.width, self.height)
-        ctx.clear(*self.style.background, 1.0, depth=1.0)
+        ctx.clear(*self.palette.background, 1.0, depth=1.0)
         self._draw_floor(view_proj)
         if shadows:
             self._shade_floor(view_proj)
-        self._draw_dancers(view, proj)
+        self.dancer_drawer.draw(view, proj)
         if hud is not None:
             self.hud.draw(hud, self.width, self.height)
         return placed
 
     def _floor_uniforms(self, prog: moderngl.Program, view_proj: bytes) -> None:
-        st, cam = self.style, self.camera
+        cam = self.camera
         prog["u_view_proj"].write(view_proj)
         prog["u_center"].value = (float(cam.target[0]), float(cam.target[2]))
-        prog["u_half"].value = st.floor_half
+        prog["u_half"].value = self.palette.floor_half
 
     def _draw_shadow_light(self, view_proj: bytes) -> bool:
         """The light left by the dancers' blob shadows, into the light target (MIN-blended);
         False when nothing casts a shadow."""
-        ctx, st = self.ctx, self.style
-        if not self._shadow_count or st.shadow <= 0:
+        ctx, pal = self.ctx, self.palette
+        if not self._shadow_count or pal.shadow <= 0:
             return False
         prog = self.programs["shadow"]
         self._floor_uniforms(prog, view_proj)
-        prog["u_blur"].value = st.shadow_blur
+        prog["u_blur"].value = pal.shadow_blur
         prog["u_soft"].value = SHADOW_SOFT
-        prog["u_strength"].value = st.shadow
-        prog["u_reach"].value = st.shadow_reach
+        prog["u_strength"].value = pal.shadow
+        prog["u_reach"].value = pal.shadow_reach
         self._light_fbo.use()
         ctx.viewport = (0, 0, *self._light.size)
         self._light_fbo.clear(1.0, 1.0, 1.0, 1.0)
@@ -604,25 +680,25 @@ class Renderer:
 
     def _draw_floor(self, view_proj: bytes) -> None:
         """The floor disc (writing depth), then its grid lines blended over it."""
-        ctx, st = self.ctx, self.style
+        ctx, pal = self.ctx, self.palette
         prog = self.programs["floor"]
         self._floor_uniforms(prog, view_proj)
-        prog["u_floor"].value = tuple(st.floor)
-        prog["u_background"].value = tuple(st.background)
+        prog["u_floor"].value = tuple(pal.floor)
+        prog["u_background"].value = tuple(pal.background)
         ctx.enable(moderngl.DEPTH_TEST)
         self._floor_vao.render(moderngl.TRIANGLES)
         ctx.disable(moderngl.DEPTH_TEST)
-        if st.grid_cell <= 0:
+        if pal.grid_cell <= 0:
             return
-        lines = int(math.ceil(2.0 * st.floor_half / st.grid_cell)) + 1
+        lines = int(math.ceil(2.0 * pal.floor_half / pal.grid_cell)) + 1
         prog = self.programs["grid"]
         self._floor_uniforms(prog, view_proj)
-        prog["u_cell"].value = st.grid_cell
+        prog["u_cell"].value = pal.grid_cell
         prog["u_lines"].value = lines
         prog["u_pieces"].value = GRID_PIECES
         prog["u_screen"].value = (float(self.width), float(self.height))
-        prog["u_grid"].value = tuple(st.grid)
-        prog["u_background"].value = tuple(st.background)
+        prog["u_grid"].value = tuple(pal.grid)
+        prog["u_background"].value = tuple(pal.background)
         ctx.enable(moderngl.BLEND)
         ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA, moderngl.ZERO, moderngl.ONE
         self._grid_vao.render(moderngl.TRIANGLE_STRIP, instances=2 * lines * GRID_PIECES)
@@ -641,23 +717,6 @@ class Renderer:
         self._shade_vao.render(moderngl.TRIANGLE_STRIP)
         ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
         ctx.disable(moderngl.BLEND)
-
-    def _draw_dancers(self, view, proj) -> None:
-        if not self._n:
-            return
-        light = view[:3, :3] @ LIGHT_DIR
-        up = view[:3, :3] @ np.array([0.0, 1.0, 0.0])
-        view_b, proj_b = _mat(view), _mat(proj)
-        self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
-        for name, vao, count in (("bone", self._bone_vao, len(BONES)),
-                                 ("joint", self._joint_vao, NUM_JOINTS)):
-            prog = self.programs[name]
-            prog["u_view"].write(view_b)
-            prog["u_proj"].write(proj_b)
-            prog["u_light_dir"].value = tuple(light)
-            prog["u_up"].value = tuple(up)
-            vao.render(moderngl.TRIANGLES, instances=self._n * count)
-        self.ctx.disable(moderngl.CULL_FACE | moderngl.DEPTH_TEST)
 
     # -------------------------------------------------------------- output
 
@@ -700,452 +759,3 @@ def _release_egl_thread() -> None:
         ctypes.CDLL("libEGL.so.1").eglReleaseThread()
     except (OSError, AttributeError):
         pass
-
-
-# ----------------------------------------------------------------------------- window
-
-KEY_ACTIONS = {
-    " ": "pause", "r": "record", "n": "new_seed", "+": "temp_up", "=": "temp_up",
-    "-": "temp_down", "_": "temp_down", "c": "camera", "f": "fullscreen", "h": "help",
-    "q": "quit", "]": "add_dancer", "[": "remove_dancer", "b": "next_bundle", "y": "next_style",
-}
-
-
-DEFAULT_FPS = 60.0  # the preview's frame rate cap (`midget live --fps`)
-
-
-class FramePacer:
-    """Deadlines `1 / rate` apart for a render loop that must not spin.
-
-    `wait()` returns at the current frame's deadline, sleeping (or waiting for window
-    events: `sleep(seconds)`, which may return early and is then called again) until it
-    comes; the next deadline is one period later. A frame that ends less than a period
-    late starts at once (the schedule holds); one that ends a whole period late starts a
-    new schedule from now instead of a burst of frames catching up.
-    """
-
-    def __init__(self, rate: float, clock: Callable[[], float] = time.perf_counter):
-        self.rate = float(rate)
-        self.period = 1.0 / self.rate
-        self.clock = clock
-        self.deadline: float | None = None
-
-    def wait(self, sleep: Callable[[float], None] = time.sleep) -> float:
-        """Wait for the current frame's deadline; returns the seconds slept."""
-        now = self.clock()
-        target = now if self.deadline is None else self.deadline
-        if now > target + self.period:        # a whole period late: a new schedule from now
-            target = now
-        start = now
-        while now < target:
-            sleep(target - now)
-            now = self.clock()
-        self.deadline = target + self.period
-        return now - start
-
-
-def _refresh_rate(glfw) -> float | None:
-    """The primary monitor's refresh rate in Hz (None when it reports none)."""
-    monitor = glfw.get_primary_monitor()
-    mode = glfw.get_video_mode(monitor) if monitor else None
-    rate = getattr(mode, "refresh_rate", 0) if mode else 0
-    return float(rate) if rate and rate > 0 else None
-
-
-def _require_display() -> None:
-    """Fail with one line when there is no display server to open a window on."""
-    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        raise MidgetError("no display to open the preview window on (DISPLAY and WAYLAND_DISPLAY "
-                          "are not set); use `midget render` for headless output")
-
-
-class Window:
-    """A glfw preview window around a `Renderer`: vsync, resizable, fullscreen, keys, mouse.
-
-    The window handles what only concerns the view (camera key, fullscreen, help,
-    orbit drag, zoom wheel, quit) and passes every key action to `on_key(action)`
-    too, so the application can pause, record, reseed or change the temperature.
-    Actions: "pause", "record", "new_seed", "temp_up", "temp_down", "add_dancer",
-    "remove_dancer", "next_bundle", "next_style", "camera", "fullscreen", "help", "quit". `samples` > 0 asks for multisample antialiasing:
-    cheap on a GPU, several times slower on Mesa's CPU rasteriser.
-
-    Pacing: `frame` returns at the next frame's deadline, 1 / rate apart, where the rate
-    is the monitor's refresh rate or the `fps` cap, whichever is lower; it sleeps (waiting
-    for input events) until then instead of drawing again at once. A swap that vsync
-    holds to the display's refresh only moves the schedule along, and a frame that runs
-    late starts a new schedule from then rather than hurrying to catch up.
-    """
-
-    def __init__(self, width: int = 1280, height: int = 720, title: str = "MIDGET live",
-                 on_key: Callable[[str], None] | None = None, style: Style | None = None,
-                 camera: Camera | None = None, vsync: bool = True, fullscreen: bool = False,
-                 samples: int = 0, fps: float = DEFAULT_FPS):
-        import glfw  # imported here: headless use must not need a windowing library
-
-        self._glfw = glfw
-        _require_display()
-        glfw.ERROR_REPORTING = "ignore"
-        if not glfw.init():
-            raise MidgetError(f"cannot open the preview window: {self._glfw_error('glfw init failed')}")
-        glfw.window_hint(glfw.CONTEXT_VERSION_MAJOR, 3)
-        glfw.window_hint(glfw.CONTEXT_VERSION_MINOR, 3)
-        glfw.window_hint(glfw.OPENGL_PROFILE, glfw.OPENGL_CORE_PROFILE)
-        glfw.window_hint(glfw.OPENGL_FORWARD_COMPAT, True)
-        glfw.window_hint(glfw.RESIZABLE, True)
-        glfw.window_hint(glfw.SAMPLES, samples)
-        self.handle = glfw.create_window(width, height, title, None, None)
-        if not self.handle:
-            msg = self._glfw_error("window creation failed")
-            glfw.terminate()
-            raise MidgetError(f"cannot open the preview window: {msg}")
-        glfw.make_context_current(self.handle)
-        glfw.swap_interval(1 if vsync else 0)
-        if not fps > 0:
-            raise MidgetError(f"frame rate cap must be positive, got {fps}")
-        self.pacer = FramePacer(min(float(fps), _refresh_rate(glfw) or float(fps)))
-        self.draw_s = 0.0                  # how long the last frame took to draw and swap
-        ctx = moderngl.create_context(require=330)
-        fb_w, fb_h = glfw.get_framebuffer_size(self.handle)
-        self.renderer = Renderer(ctx, (fb_w, fb_h), style, camera, framebuffer=ctx.screen)
-        self.on_key = on_key
-        self.show_help = False
-        self._windowed = (0, 0, width, height)
-        self._drag: tuple[float, float] | None = None
-        self._dancers = 0
-        glfw.set_framebuffer_size_callback(self.handle, lambda _w, w, h: self.renderer.resize(w, h))
-        glfw.set_char_callback(self.handle, self._on_char)
-        glfw.set_key_callback(self.handle, self._on_key)
-        glfw.set_mouse_button_callback(self.handle, self._on_mouse_button)
-        glfw.set_cursor_pos_callback(self.handle, self._on_cursor)
-        glfw.set_scroll_callback(self.handle, self._on_scroll)
-        if fullscreen:
-            self.toggle_fullscreen()
-
-    def _glfw_error(self, fallback: str) -> str:
-        code, desc = self._glfw.get_error()
-        text = desc.decode(errors="replace") if isinstance(desc, bytes) else desc
-        return " ".join((text or fallback).split())
-
-    # -------------------------------------------------------------- input
-
-    def action(self, name: str) -> None:
-        """Carry out a key action: the view's own part here, then `on_key`."""
-        cam = self.renderer.camera
-        if name == "camera":
-            cam.next_preset()
-        elif name == "fullscreen":
-            self.toggle_fullscreen()
-        elif name == "help":
-            self.show_help = not self.show_help
-        elif name == "quit":
-            self._glfw.set_window_should_close(self.handle, True)
-        if self.on_key is not None:
-            self.on_key(name)
-
-    def _on_char(self, _win, codepoint: int) -> None:
-        name = KEY_ACTIONS.get(chr(codepoint).lower())
-        if name:
-            self.action(name)
-
-    def _on_key(self, _win, key: int, _scancode: int, act: int, _mods: int) -> None:
-        glfw = self._glfw
-        if act != glfw.PRESS:
-            return
-        if key == glfw.KEY_ESCAPE:
-            self.action("quit")
-        elif key == glfw.KEY_KP_ADD:
-            self.action("temp_up")
-        elif key == glfw.KEY_KP_SUBTRACT:
-            self.action("temp_down")
-
-    def _on_mouse_button(self, _win, button: int, act: int, _mods: int) -> None:
-        glfw = self._glfw
-        if button == glfw.MOUSE_BUTTON_LEFT:
-            self._drag = glfw.get_cursor_pos(self.handle) if act == glfw.PRESS else None
-
-    def _on_cursor(self, _win, x: float, y: float) -> None:
-        if self._drag is not None:
-            px, py = self._drag
-            self.renderer.camera.orbit(-0.3 * (x - px), 0.3 * (y - py))
-            self._drag = (x, y)
-
-    def _on_scroll(self, _win, _dx: float, dy: float) -> None:
-        self.renderer.camera.zoom(0.9 ** dy)
-
-    # -------------------------------------------------------------- frames
-
-    def toggle_fullscreen(self) -> None:
-        glfw = self._glfw
-        if glfw.get_window_monitor(self.handle):
-            x, y, w, h = self._windowed
-            glfw.set_window_monitor(self.handle, None, x, y, w, h, 0)
-            return
-        monitor = glfw.get_primary_monitor()
-        if not monitor:
-            return
-        x, y = glfw.get_window_pos(self.handle)
-        w, h = glfw.get_window_size(self.handle)
-        self._windowed = (x, y, w, h)
-        mode = glfw.get_video_mode(monitor)
-        glfw.set_window_monitor(self.handle, monitor, 0, 0, mode.size.width, mode.size.height,
-                                mode.refresh_rate)
-
-    @property
-    def fullscreen(self) -> bool:
-        return bool(self._glfw.get_window_monitor(self.handle))
-
-    def should_close(self) -> bool:
-        return bool(self._glfw.window_should_close(self.handle))
-
-    def frame(self, poses, colors=None, hud: HudState | None = None, offsets=None) -> bool:
-        """Draw and show one frame, then handle input; False once the window should close."""
-        r = self.renderer
-        if len(poses) != self._dancers:  # reframe the row when dancers come or go
-            self._dancers = len(poses)
-            r.camera.frame_row(max(self._dancers, 1), r.style.spacing, r.width / r.height)
-        if hud is not None:
-            hud = replace(hud, show_help=hud.show_help or self.show_help)
-        start = time.perf_counter()
-        r.draw(poses, colors, hud, offsets)
-        self._glfw.swap_buffers(self.handle)
-        self.draw_s = time.perf_counter() - start
-        self._glfw.poll_events()
-        self.pacer.wait(self._wait_events)
-        return not self.should_close()
-
-    def _wait_events(self, seconds: float) -> None:
-        self._glfw.wait_events_timeout(seconds)
-
-    def read_rgb(self) -> np.ndarray:
-        """The back buffer as (H, W, 3) uint8, top row first (for checks; call before `frame` swaps)."""
-        return self.renderer.read_rgb()
-
-    def close(self) -> None:
-        if self.handle:
-            self.renderer.release()
-            self.renderer.ctx.release()
-            self._glfw.destroy_window(self.handle)
-            self.handle = None
-            self._glfw.terminate()
-
-    def __enter__(self) -> "Window":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-class WindowProcess:
-    """The same preview `Window` in a process of its own, for a show whose generation must
-    not wait for the drawing: that process holds its own Python lock and Mesa's
-    rasteriser threads, at a lower CPU priority (`nice`) when the cores are contended.
-
-    `frame()` has the window's signature: it sends the poses and the HUD across a pipe,
-    the window process draws them, swaps, waits for its next frame's deadline (the same
-    `FramePacer`) and answers with its input, whose key actions reach `on_key` here
-    before `frame` returns. So the caller picks each pose just before it is drawn, and
-    waits without holding its lock between frames. `gl_threads` sets Mesa's
-    LP_NUM_THREADS (llvmpipe's rasteriser threads; None keeps Mesa's default).
-    """
-
-    def __init__(self, width: int = 1280, height: int = 720, title: str = "MIDGET live",
-                 on_key: Callable[[str], None] | None = None, style: Style | None = None,
-                 fullscreen: bool = False, fps: float = DEFAULT_FPS, nice: int = 0,
-                 gl_threads: int | None = None, timeout_s: float = 120.0):
-        _require_display()
-        if not fps > 0:
-            raise MidgetError(f"frame rate cap must be positive, got {fps}")
-        self.on_key = on_key
-        self.timeout_s = timeout_s
-        self.renderer_name = ""
-        self._conn, self._proc = _start_window_process(
-            dict(width=width, height=height, title=title, style=style, fullscreen=fullscreen, fps=fps),
-            {} if gl_threads is None else {"LP_NUM_THREADS": str(int(gl_threads))}, nice)
-        kind, info = self._receive()
-        if kind == "error":
-            self._proc.wait(5.0)
-            raise MidgetError(info)
-        self.renderer_name = info
-        self._open = True
-        self.draw_s = 0.0                  # how long the last frame took to draw and swap there
-
-    def _receive(self):
-        if not self._conn.poll(self.timeout_s):
-            self._proc.kill()
-            raise MidgetError(f"the preview window process did not answer within {self.timeout_s:g} s")
-        try:
-            return self._conn.recv()
-        except EOFError:
-            try:
-                code = self._proc.wait(5.0)
-            except subprocess.TimeoutExpired:
-                code = None
-            raise MidgetError(f"the preview window process ended (exit code {code})") from None
-
-    def frame(self, poses, colors=None, hud: HudState | None = None, offsets=None) -> bool:
-        """Draw and show one frame in the window process; False once the window should close."""
-        if not self._open:
-            return False
-        poses = [np.asarray(p, dtype=np.float32) for p in poses]
-        try:
-            self._conn.send(("frame", poses, colors, hud, offsets))
-        except (BrokenPipeError, ConnectionResetError, EOFError):
-            self._open = False
-            return False
-        kind, info = self._receive()
-        if kind == "error":
-            self._open = False
-            raise MidgetError(info)
-        is_open, actions, self.draw_s = info
-        for name in actions:
-            if self.on_key is not None:
-                self.on_key(name)
-        self._open = is_open
-        return is_open
-
-    def close(self) -> None:
-        if self._proc is None:
-            return
-        self._open = False
-        try:
-            self._conn.send(("close",))
-        except (BrokenPipeError, ConnectionResetError, EOFError, OSError):
-            pass
-        try:
-            self._proc.wait(5.0)
-        except subprocess.TimeoutExpired:
-            self._proc.kill()
-            self._proc.wait(1.0)
-        self._conn.close()
-        self._proc = None
-
-    def __enter__(self) -> "WindowProcess":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-# The window process's program: its first message is (sys.path, options, env, nice).
-_CHILD = ("import sys; from multiprocessing.connection import Connection; c = Connection(int(sys.argv[1])); "
-          "first = c.recv(); sys.path[:0] = first[0]; from app.renderer import _window_process_main; "
-          "_window_process_main(c, *first[1:])")
-
-
-def _start_window_process(options: dict, env: dict, nice: int):
-    """A fresh interpreter running `_window_process_main` on one end of a socket pair (not
-    multiprocessing's spawn, which would import the caller's main script again)."""
-    from multiprocessing.connection import Connection
-
-    ours, theirs = socket.socketpair()
-    proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(theirs.fileno())], pass_fds=(theirs.fileno(),))
-    theirs.close()
-    conn = Connection(ours.detach())
-    conn.send((list(sys.path), options, env, nice))
-    return conn, proc
-
-
-def _window_process_main(conn, options: dict, env: dict, nice: int) -> None:
-    """The window process: a `Window` drawing the frames `WindowProcess.frame` sends."""
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the show's; it closes this window
-    os.environ.update(env)            # read by Mesa when the GL context is made
-    if nice:
-        os.nice(nice)                 # inherited by the rasteriser threads made later
-    actions: list[str] = []
-    try:
-        win = Window(on_key=actions.append, **options)
-    except MidgetError as exc:
-        conn.send(("error", str(exc)))
-        return
-    conn.send(("ready", win.renderer.ctx.info["GL_RENDERER"]))
-    with win:
-        while True:
-            try:
-                msg = conn.recv()
-            except (EOFError, OSError):
-                return                # the show is gone
-            if msg[0] == "close":
-                return
-            _, poses, colors, hud, offsets = msg
-            try:
-                is_open = win.frame(poses, colors, hud, offsets)
-            except MidgetError as exc:
-                conn.send(("error", str(exc)))
-                return
-            conn.send(("shown", (is_open, actions[:], win.draw_s)))
-            actions.clear()
-
-
-# ----------------------------------------------------------------------------- benchmark
-
-def demo_motion(frames: int = 120, fps: float = 60.0) -> np.ndarray:
-    """A deterministic two-second dance loop (frames, 24, 3): arms swing, knees bob, hips sway."""
-    from midget.skeleton import fk_np
-
-    t = np.arange(frames) / fps
-    beat = 2.0 * np.pi * 2.0 * t  # 120 BPM
-    aa = np.zeros((frames, NUM_JOINTS, 3))
-    aa[:, 16, 2] = -0.9 + 0.6 * np.sin(beat)        # left shoulder: arm up and down
-    aa[:, 17, 2] = 0.9 - 0.6 * np.sin(beat + np.pi)  # right shoulder
-    aa[:, 18, 1] = -0.8 * (1 + np.sin(beat)) / 2     # elbows bend
-    aa[:, 19, 1] = 0.8 * (1 + np.sin(beat + np.pi)) / 2
-    aa[:, 1, 0] = aa[:, 2, 0] = -0.35 * (1 + np.cos(2 * beat)) / 2  # hips flex
-    aa[:, 4, 0] = aa[:, 5, 0] = 0.7 * (1 + np.cos(2 * beat)) / 2    # knees bend
-    aa[:, 0, 1] = 0.4 * np.sin(beat / 2)             # turn
-    root = np.stack([0.15 * np.sin(beat / 2), np.zeros(frames), np.zeros(frames)], -1)
-    joints = fk_np(aa, root)
-    joints[..., 1] -= joints[..., 1].min(axis=1, keepdims=True)  # feet on y = 0
-    return joints.astype(np.float32)
-
-
-def bench_render(seconds: float = 2.0, width: int = 1280, height: int = 720,
-                 dancer_counts: Sequence[int] = (1, 4), samples: int = 0) -> dict[int, dict[str, float]]:
-    """Print and return headless frames per second for each dancer count.
-
-    "preview" draws a frame with the HUD and waits for the GPU (glFinish), as a
-    window would before swapping; "readback" also copies the frame to host memory
-    the way video export does (RGBA into a preallocated buffer, `read_rgba_into`).
-    "cpu_ms" is the process CPU time (all threads, so Mesa's llvmpipe rasteriser
-    too) per preview frame: on a shared machine it says what a frame costs when
-    wall-clock fps are held down by other load.
-    """
-    motion = demo_motion()
-    renderer = Renderer.headless(width, height, samples=samples)
-    renderer.camera.frame_row(max(dancer_counts), renderer.style.spacing, width / height)
-    print(f"render {width}x{height}, {renderer.ctx.info['GL_RENDERER']}, samples={samples}")
-    results: dict[int, dict[str, float]] = {}
-    try:
-        for n in dancer_counts:
-            preview, cpu_ms = _frames_per_second(renderer, motion, n, seconds / 2, False)
-            readback, _ = _frames_per_second(renderer, motion, n, seconds / 2, True)
-            results[n] = {"preview": preview, "readback": readback, "cpu_ms": cpu_ms}
-            print(f"  {n} dancer{'s' if n > 1 else ' '}: {preview:7.1f} fps preview "
-                  f"({cpu_ms:.1f} ms CPU/frame), {readback:7.1f} fps with read-back")
-    finally:
-        renderer.release()
-    return results
-
-
-def _frames_per_second(renderer: Renderer, motion: np.ndarray, n: int, seconds: float,
-                       readback: bool) -> tuple[float, float]:
-    """(frames per second, process CPU ms per frame) over about `seconds`."""
-    hud = HudState(bpm=120.0, latency_ms=20.0, load=0.3, dancers=n, temperature=1.0)
-    frame = bytearray(renderer.width * renderer.height * 4)
-    for i in range(3):  # warm up: Mesa compiles shader variants on first use
-        renderer.draw([motion[i]] * n, hud=hud)
-    renderer.ctx.finish()
-    frames, start, cpu_start = 0, time.perf_counter(), time.process_time()
-    while True:
-        poses = [motion[(frames + 17 * i) % len(motion)] for i in range(n)]
-        hud.beat_flash = (frames % 30) / 30.0
-        renderer.draw(poses, hud=hud)
-        if readback:
-            renderer.read_rgba_into(frame)
-        else:
-            renderer.ctx.finish()
-        frames += 1
-        elapsed = time.perf_counter() - start
-        if elapsed >= seconds and frames >= 5:
-            return frames / elapsed, 1000.0 * (time.process_time() - cpu_start) / frames

@@ -31,6 +31,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from midget.config import CODE_FRAMES, FPS
+from midget.options import GenerationOptions
 
 SOAK_SR = 48000
 WARMUP_S = 60.0
@@ -145,7 +146,7 @@ def run_soak(hours: float, accelerated: bool = True, bundle=None, preset: str = 
         model, what = soak_bundle(bundle, preset, device)
     total_s = hours * 3600.0
     src = synthetic_source(seed, block)
-    eng = Engine(model, src, seed=seed)
+    eng = Engine(model, src, GenerationOptions(seed=seed))
     report = SoakReport(model=what, accelerated=accelerated)
     gc.collect()
     report.rss_start_mb = report.rss_max_mb = rss_mb()

@@ -32,7 +32,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from app.hud import HudState
-from app.renderer import Renderer, Style, dancer_offsets
+from app.render_bench import demo_motion
+from app.renderer import Palette, Renderer, dancer_offsets
 from midget.errors import MidgetError
 from midget.skeleton import NUM_JOINTS
 
@@ -242,7 +243,7 @@ def _hud_at(hud: HudSource, frame: int) -> HudState | None:
 
 
 def render_video(joints, out_path, audio_path=None, size: Sequence[int] = (1280, 720),
-                 fps: float = 60.0, colors=None, style: Style | None = None, progress: bool = True,
+                 fps: float = 60.0, colors=None, palette: Palette | None = None, progress: bool = True,
                  hud: HudSource = None, preset: str = "ultrafast", crf: int = 20) -> dict:
     """Render joints to an H.264 video at `out_path`, with the song when `audio_path` is given.
 
@@ -265,7 +266,7 @@ def render_video(joints, out_path, audio_path=None, size: Sequence[int] = (1280,
     if not 0 <= int(crf) <= 51:
         raise MidgetError(f"{out}: crf {crf} out of range (0..51, lower is better)")
     n, frames = dancers.shape[:2]
-    style = style or Style()
+    palette = palette or Palette()
     audio = None if audio_path is None else Path(audio_path)
     if audio is not None:
         _check_audio(audio)
@@ -274,10 +275,10 @@ def render_video(joints, out_path, audio_path=None, size: Sequence[int] = (1280,
     start = time.perf_counter()
     pipe = None
     try:
-        with Renderer.headless(w, h, style=style) as renderer:
+        with Renderer.headless(w, h, palette=palette) as renderer:
             colors = renderer.dancer_colors(n, colors)
-            renderer.camera.frame_row(n, style.spacing, w / h)
-            targets = camera_targets(dancers, fps, style.spacing)
+            renderer.camera.frame_row(n, palette.spacing, w / h)
+            targets = camera_targets(dancers, fps, palette.spacing)
             pipe = FramePipe(_encode_command(part, (w, h), fps, audio, duration, preset, crf),
                              w * h * 4, out)
             _render_frames(renderer, pipe, dancers, targets, colors, hud, progress, out.name)
@@ -377,8 +378,6 @@ def bench_export(seconds: float = 5.0, size: Sequence[int] = (1280, 720), fps: f
     real time); "render_cpu_ms" is this process's CPU time per frame (drawing and
     read-back, Mesa's rasteriser threads included) and "encode_cpu_ms" ffmpeg's.
     """
-    from app.renderer import demo_motion
-
     frames = max(int(round(seconds * fps)), 1)
     base = demo_motion()
     loop = np.concatenate([base] * (frames // len(base) + 1))[:frames]

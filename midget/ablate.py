@@ -28,8 +28,19 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from midget.config import AblationConfig, preset
+from midget.data.aistpp import AISTDataset
+from midget.device import resolve_device
 from midget.errors import MidgetError
+from midget.metrics.plot import pyplot, save_png
+from midget.metrics.sources import evaluate_against, open_real
+from midget.options import GenerationOptions
+
+# The command line imports this module to build its parser (VARIANTS), so the training and
+# generation stack (the models, training loops, music features: slow to import, scipy.signal
+# among them) is imported inside the functions that run a study.
 
 METRICS = (("fid_k", "FID_k ↓"), ("fid_g", "FID_g ↓"), ("ba", "BA ↑"), ("bc", "BC ↑"))
 
@@ -123,7 +134,7 @@ def _check_settings(out: Path, settings: dict) -> None:
 
 def _timed(fn, run_dir: Path, **kwargs) -> float:
     """Run a training call into run_dir (resuming a checkpoint there); its wall time, saved."""
-    from midget.train.loop import latest_checkpoint
+    from midget.train.loop import latest_checkpoint  # slow to import: see the note above METRICS
 
     t0 = time.perf_counter()
     fn(out=run_dir, resume=latest_checkpoint(run_dir) is not None, **kwargs)
@@ -139,8 +150,8 @@ def _stage_time(run_dir: Path) -> float | None:
 
 def train_variant(v: Variant, lookahead: int, ctx: dict) -> tuple[Path, float | None, float | None]:
     """Stage 1 (shared, once) and stage 2 of a variant; returns (bundle, stage-1 s, stage-2 s)."""
-    from midget.train.gpt import train_gpt
-    from midget.train.vqvae import train_vqvae
+    from midget.train.gpt import train_gpt  # slow to import: see the note above METRICS
+    from midget.train.vqvae import train_vqvae  # slow to import: see the note above METRICS
 
     out, b, common = ctx["out"], ctx["budget"], ctx["common"]
     vq_dir = None
@@ -162,13 +173,12 @@ def train_variant(v: Variant, lookahead: int, ctx: dict) -> tuple[Path, float | 
 def evaluate_variant(v: Variant, lookahead: int, bundle_dir: Path, real, progress) -> dict:
     """Generate for every song of the split and score it as `midget eval --beat-guide 0` does:
     plain sampling, so the table compares the models, not the sampler."""
-    from midget.bundle import load_bundle
-    from midget.generate import dances_for_split
-    from midget.metrics.sources import evaluate_against
+    from midget.bundle import load_bundle  # slow to import: see the note above METRICS
+    from midget.generate import dances_for_split  # slow to import: see the note above METRICS
 
     t0 = time.perf_counter()
-    generated = dances_for_split(load_bundle(bundle_dir), real, progress, label=f"{v.name}-la{lookahead}",
-                                 beat_guide=0)
+    generated = dances_for_split(load_bundle(bundle_dir), real, GenerationOptions(beat_guide=0), progress,
+                                 label=f"{v.name}-la{lookahead}")
     report = evaluate_against(generated, real, label=v.label)
     (bundle_dir.parent / "eval.json").write_text(report.dumps() + "\n")
     js = report.to_json()["rows"]
@@ -183,16 +193,13 @@ def run_ablation(preset_name: str, data: str, out, variants: list[str] | None = 
                  split: str = "test", progress: bool = True, log=print) -> dict:
     """Train, evaluate and report every selected variant at every lookahead (module docstring).
     Returns the results (also written to OUT/results.json, report.md, report.png)."""
-    from midget.metrics.sources import open_real
-    from midget.train.loop import resolve_data
+    from midget.train.loop import resolve_data  # slow to import: see the note above METRICS
 
     preset(preset_name)  # unknown names fail here, before anything is written
     chosen = select(variants)
     lookaheads = sorted(set(lookaheads))
     if not lookaheads or any(la not in (0, 1) for la in lookaheads):
         raise MidgetError(f"--lookahead: expected 0, 1 or both, got {lookaheads}")
-    from midget.device import resolve_device
-
     device = resolve_device(device).type
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -235,9 +242,8 @@ def _prewarm_features(root: Path, preset_name: str) -> None:
     """Analyse the corpus' music once before any timing starts, into the dataset's own
     feature cache, so no variant's training time includes it (a read-only dataset keeps a
     cache per run instead: every variant then pays the same analysis)."""
-    from midget.data.aistpp import AISTDataset
-    from midget.data.paired import music_features
-    from midget.train.gpt import _writable
+    from midget.data.paired import music_features  # slow to import: see the note above METRICS
+    from midget.train.gpt import _writable  # slow to import: see the note above METRICS
 
     if not _writable(root):
         return
@@ -249,7 +255,7 @@ def _prewarm_features(root: Path, preset_name: str) -> None:
 
 
 def _progress_fn(desc: str):
-    from tqdm import tqdm
+    from tqdm import tqdm  # slow to import; only the progress bar needs it
 
     return lambda items: tqdm(items, desc=desc, unit="seq", leave=False)
 
@@ -322,11 +328,7 @@ def write_report(results: dict, out) -> tuple[Path, Path]:
 
 def plot_report(results: dict, path) -> Path:
     """A bar chart per metric: one bar per variant and lookahead, Ground Truth dashed."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
+    plt = pyplot()
     runs = results["runs"]
     names = [v.name for v in VARIANTS if any(r["variant"] == v.name for r in runs)]
     labels = [BY_NAME[n].label for n in names]
@@ -348,11 +350,4 @@ def plot_report(results: dict, path) -> Path:
     s = results["settings"]
     fig.suptitle(f"Ablations: preset {s['preset']}, data {s['data']}", fontsize=10)
     fig.tight_layout()
-    path = Path(path)
-    try:
-        fig.savefig(path, format="png")
-    except OSError as exc:
-        raise MidgetError(f"{path}: cannot write ({exc.strerror})") from None
-    finally:
-        plt.close(fig)
-    return path
+    return save_png(fig, path)

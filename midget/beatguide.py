@@ -11,7 +11,7 @@ and move between them:
     speed[f]  = mean_j |p[f, j] - p[f - 1, j]|         (metres per frame, f in the chunk)
     near[f]   = max_b exp(-(f - b)^2 / (2 sigma^2))     (b: the beats around the chunk)
     shake[f]  = mean_j |p[f, j] - 3 p[f - 1, j] + 3 p[f - 2, j] - p[f - 3, j]|
-    score     = sum_f speed[f] (1 - (1 + NEAR_PENALTY) near[f]) - JERK_PENALTY shake[f]
+    score     = sum_f speed[f] (1 - (1 + NEAR_PENALTY) near[f]) - jerk shake[f]
 
 so a frame far from every beat adds its speed and a frame on a beat subtracts
 NEAR_PENALTY times its speed. Without beats nearby the score prefers the pair that moves
@@ -40,12 +40,11 @@ import numpy as np
 import torch
 
 from midget.audio.features import BEAT_FLAG, FeatureConfig, bpm_of, column
-from midget.config import BEAT_GUIDE, CODE_FRAMES  # noqa: F401  (BEAT_GUIDE: the default K, re-exported)
+from midget.config import CODE_FRAMES
+from midget.options import GUIDE_JERK
 
 SIGMA = 4.0            # frames: how far from a beat a frame counts as on it
 NEAR_PENALTY = 3.0     # a frame on a beat costs this many times its speed
-JERK_PENALTY = 0.0     # and each frame's jerk (third difference) this many times its size, unless
-                       # the bundle records its own (info "guide_jerk", midget.bundle.guide_jerk)
 REACH = 12             # frames: beats this far outside a chunk still shape its score
 CURRENT = 1.5          # periods: flags older than this stop the prediction
 LONGEST_PERIOD = 120   # frames: a period longer than any the frontend reports (30 BPM)
@@ -145,7 +144,7 @@ def beat_inputs(feats: np.ndarray, cfg: FeatureConfig, lookahead: int) -> np.nda
 
 
 def chunk_scores(recent: np.ndarray, chunks: np.ndarray, near: np.ndarray,
-                 penalty: float = NEAR_PENALTY, jerk: float = JERK_PENALTY) -> np.ndarray:
+                 penalty: float = NEAR_PENALTY, jerk: float = GUIDE_JERK) -> np.ndarray:
     """Scores of candidate chunks: recent (N, H, 24, 3) the newest H >= 1 frames before them
     (oldest first; fewer than 3 are extended by holding the oldest), chunks (N, K, F, 24, 3),
     near (F,) -> (N, K)."""
@@ -160,7 +159,7 @@ def chunk_scores(recent: np.ndarray, chunks: np.ndarray, near: np.ndarray,
 
 
 def guided_decode(vqvae, state, up: torch.Tensor, down: torch.Tensor | None, recent: np.ndarray,
-                  near: np.ndarray, jerk: float = JERK_PENALTY):
+                  near: np.ndarray, jerk: float = GUIDE_JERK):
     """Decode K drawn code pairs per stream in one batch and keep each stream's best.
 
     up, down (N, K) codes (down None with one codebook), `state` the decoder state of the N

@@ -28,9 +28,15 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from midget import __version__
-from midget.config import BEAT_GUIDE, ModelConfig
+from midget.audio.features import feature_dim
+from midget.config import ModelConfig
 from midget.errors import MidgetError
+from midget.models.gpt import CrossCondGPT
 from midget.models.int8 import Int8Linear, quantize_int8
+from midget.models.music import MusicExtractor, MusicStack
+from midget.models.pose_regressor import ChunkPoses, PoseRegressionGPT
+from midget.models.vqvae import MotionVQVAE
+from midget.options import PRECISIONS as PRECISION_NAMES
 
 FORMAT = 1
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
@@ -46,7 +52,7 @@ PICKLE_FIRST_BYTES = (b"\x80", b"(", b"c", b"]", b"}", b"l", b"d", b"N", b"I")
 # int8 weights (one scale per output channel) and quantize their inputs on the fly (torch's
 # dynamic quantization, fbgemm), so a step reads a quarter of the bytes; the training-time
 # decoder stays float32. It cannot be undone on the same bundle.
-PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16, "int8": torch.qint8}
+PRECISIONS = dict(zip(PRECISION_NAMES, (torch.float32, torch.bfloat16, torch.float16, torch.qint8)))
 
 
 @dataclass
@@ -146,15 +152,12 @@ def build_vqvae(cfg: ModelConfig) -> torch.nn.Module:
         if cfg.vqvae.pose != "joints":
             raise MidgetError(f"vqvae.pose={cfg.vqvae.pose!r} needs the VQ-VAE: the w/o VQ-VAE ablation "
                               "regresses joint features (vqvae.pose='joints')")
-        from midget.models.pose_regressor import ChunkPoses
         return ChunkPoses(cfg.vqvae)
-    from midget.models.vqvae import MotionVQVAE
     return MotionVQVAE(cfg.vqvae, two_codebooks=cfg.ablation.two_codebooks)
 
 
 def build_music(cfg: ModelConfig) -> torch.nn.Module:
     """The music part: the learned extractor, or the stacked frames of the "w/o Extractor" ablation."""
-    from midget.models.music import MusicExtractor, MusicStack
     return MusicExtractor(cfg.music) if cfg.ablation.extractor else MusicStack(cfg.music)
 
 
@@ -164,9 +167,7 @@ def build_gpt(cfg: ModelConfig) -> torch.nn.Module:
         raise MidgetError(f"config gpt.n_codes_down: {cfg.gpt.n_codes_down} does not fit "
                           f"ablation.two_codebooks={cfg.ablation.two_codebooks} (0 means one code stream)")
     if not cfg.ablation.vqvae:
-        from midget.models.pose_regressor import PoseRegressionGPT
         return PoseRegressionGPT(cfg.gpt)
-    from midget.models.gpt import CrossCondGPT
     return CrossCondGPT(cfg.gpt)
 
 
@@ -203,20 +204,6 @@ def save_bundle(bundle: Bundle, directory) -> Path:
         raise MidgetError(f"{d}: cannot write bundle ({exc.strerror})") from None
     bundle.path = d
     return d
-
-
-def default_beat_guide(info: dict) -> int:
-    """The beat guidance a bundle dances with unless told otherwise: its info's "beat_guide"
-    (a model that dances best plainly sampled records 0), else BEAT_GUIDE."""
-    return int(info.get("beat_guide", BEAT_GUIDE))
-
-
-def guide_jerk(info: dict) -> float:
-    """The jerk penalty of a bundle's beat guidance (midget.beatguide.chunk_scores): its info's
-    "guide_jerk", else JERK_PENALTY (no jerk term)."""
-    from midget.beatguide import JERK_PENALTY
-
-    return float(info.get("guide_jerk", JERK_PENALTY))
 
 
 def read_info(name_or_path) -> dict:
@@ -339,7 +326,6 @@ def _check_tensors(wpath: Path, tensors: dict, stats: dict, cfg: ModelConfig) ->
     for k, v in tensors.items():
         if v.is_floating_point() and not bool(torch.isfinite(v).all()):
             raise MidgetError(f"{wpath}: tensor {k!r} holds NaN or Inf values (damaged or diverged weights)")
-    from midget.audio.features import feature_dim
     d = feature_dim(cfg.features)            # the session normalises the frontend's frames
     for k in ("feat_mean", "feat_std"):
         if k not in stats:

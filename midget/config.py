@@ -21,7 +21,6 @@ SAMPLE_RATE = 30720
 HOP = 512
 assert SAMPLE_RATE // HOP == FPS and SAMPLE_RATE % HOP == 0
 CODE_FRAMES = 8  # frames per code: 3 stride-2 stages
-BEAT_GUIDE = 4   # code pairs a generation step draws and chooses among (midget/beatguide.py)
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ HELP = ("where the models run: auto (a CUDA GPU when there is one, else the CPU)
 
 def resolve_device(spec: str | torch.device | None = "auto") -> torch.device:
     """``auto``/``cpu``/``cuda``/``cuda:N`` (or a torch.device) -> torch.device."""
-    import torch
+    import torch  # slow to import: this module stays light, the command line builds its --device with it
 
     if isinstance(spec, torch.device):
         spec = str(spec)
@@ -50,7 +50,7 @@ def add_device_arg(p) -> None:
 
 def describe(device: torch.device) -> str:
     """'cpu' or 'cuda:0 (NVIDIA H100 80GB HBM3)': for reports and benchmark headers."""
-    import torch
+    import torch  # slow to import (see resolve_device)
 
     if device.type != "cuda":
         return "cpu"
@@ -60,7 +60,7 @@ def describe(device: torch.device) -> str:
 def synchronize(device: torch.device) -> None:
     """Wait for the device's queued work (timings on CUDA need it; no-op on the CPU)."""
     if device.type == "cuda":
-        import torch
+        import torch  # slow to import (see resolve_device)
 
         torch.cuda.synchronize(device)
 

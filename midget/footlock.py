@@ -73,6 +73,8 @@ import numpy as np
 
 from midget import skeleton as sk
 from midget.errors import MidgetError
+from midget.skeleton import (apply_np, axis_angle_to_matrix_np, cross_np, dot_np, rodrigues_np, swing_np,
+                             unit_np)
 
 HIPS, KNEES, ANKLES, TOES = (1, 2), (4, 5), (7, 8), (10, 11)      # (left, right)
 UP = 1
@@ -80,54 +82,6 @@ UP = 1
 _OFF_KNEE = sk.OFFSETS[list(KNEES)]          # (2, 3) hip -> knee at rest
 _OFF_ANKLE = sk.OFFSETS[list(ANKLES)]        # knee -> ankle
 _OFF_TOE = sk.OFFSETS[list(TOES)]            # ankle -> toe
-_EYE = np.eye(3)
-_I1, _I2 = [1, 2, 0], [2, 0, 1]
-
-
-# ----------------------------------------------------------------------------- vector helpers (numpy)
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return a[..., _I1] * b[..., _I2] - a[..., _I2] * b[..., _I1]
-
-
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return (a * b).sum(-1)
-
-
-def _unit(a: np.ndarray) -> np.ndarray:
-    return a / np.maximum(np.sqrt(_dot(a, a)), 1e-12)[..., None]
-
-
-def _skew(k: np.ndarray) -> np.ndarray:
-    """(..., 3) -> (..., 3, 3), [k]x v = k x v."""
-    out = np.zeros(k.shape + (3,))
-    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
-    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = k[..., 2], -k[..., 1], k[..., 0]
-    return out
-
-
-def _rotation(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Rodrigues: unit axes (..., 3) and angles (...,) -> (..., 3, 3)."""
-    s, c = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
-    return c * _EYE + s * _skew(axis) + (1.0 - c) * (axis[..., :, None] * axis[..., None, :])
-
-
-def axis_angle_matrix(aa: np.ndarray) -> np.ndarray:
-    """numpy Rodrigues: axis-angle vectors (..., 3) -> (..., 3, 3) (also midget/smoothing.py's)."""
-    angle = np.sqrt(_dot(aa, aa))
-    return _rotation(aa / np.maximum(angle, 1e-12)[..., None], angle)
-
-
-def _swing(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Minimal rotation (..., 3, 3) taking direction a onto direction b (not opposite)."""
-    a, b = _unit(a), _unit(b)
-    k = _skew(_cross(a, b))
-    return _EYE + k + (k @ k) / (1.0 + np.maximum(_dot(a, b), -1.0 + 1e-9))[..., None, None]
-
-
-def _apply(m: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Matrices (..., 3, 3) times vectors (..., 3)."""
-    return (m @ v[..., None])[..., 0]
 
 
 # ----------------------------------------------------------------------------- scalar helpers (the state machine)
@@ -263,8 +217,8 @@ class FootLock:
             # the knee's hinge: square to the leg (hip to ankle) and to where the foot points
             # (the knee bends over the toes), leaning on the pelvis's left-right axis for a foot
             # that points along the leg
-            side = _unit(J[:, :, 1] - J[:, :, 2])[:, :, None]
-            hinge = _unit(_cross(_unit(toe - ankle), _unit(ankle - hip)) + 0.1 * side)
+            side = unit_np(J[:, :, 1] - J[:, :, 2])[:, :, None]
+            hinge = unit_np(cross_np(unit_np(toe - ankle), unit_np(ankle - hip)) + 0.1 * side)
             foot = toe - ankle                                            # (N, T, 2, 3) foot vectors
             chain = None
         plan = self._plan(hip, knee, ankle, toe, foot, hinge)
@@ -289,10 +243,10 @@ class FootLock:
         fast = (vel[..., UP] > self.exit_vspeed) | (hspeed > self.exit_speed)
         # the farthest the knee's hinge can put the ankle from the hip, plus the tolerance, squared
         w, u = knee - hip, ankle - knee
-        wm, um, ww, uu = _dot(w, hinge), _dot(u, hinge), _dot(w, w), _dot(u, u)
+        wm, um, ww, uu = dot_np(w, hinge), dot_np(u, hinge), dot_np(w, w), dot_np(u, u)
         rho = np.sqrt(np.maximum(ww - wm * wm, 0.0) * np.maximum(uu - um * um, 0.0))
         reach2 = (np.sqrt(np.maximum(2.0 * (rho + wm * um) + ww + uu, 0.0)) + self.reach_tol) ** 2
-        toe_rel = _apply(foot, _OFF_TOE) if rot else foot                        # ankle -> toe
+        toe_rel = apply_np(foot, _OFF_TOE) if rot else foot                        # ankle -> toe
         # a foot plants where it is, lifted onto the floor if it is below it
         lift = np.maximum(0.0, ground - np.minimum(ankle[..., UP], ankle[..., UP] + toe_rel[..., UP]))
         pin_at = ankle.copy()
@@ -402,8 +356,8 @@ class FootLock:
             foot_t = np.where(planted[..., None, None], pin_foot, foot)
             if blending.any():
                 foot_t = np.where(blending[..., None, None],
-                                  foot @ axis_angle_matrix(weight[..., None] * offset_aa), foot_t)
-            toe_rel = _apply(foot_t, _OFF_TOE)
+                                  foot @ axis_angle_to_matrix_np(weight[..., None] * offset_aa), foot_t)
+            toe_rel = apply_np(foot_t, _OFF_TOE)
         else:
             foot_t = np.where(planted[..., None], pin_foot, foot + weight[..., None] * offset_aa)
             toe_rel = foot_t
@@ -419,17 +373,17 @@ class FootLock:
         # knee: the hinge angle phi that puts the ankle at the target's distance from the hip,
         # |w + R(m, phi) u| = |d|, i.e. A cos phi + B sin phi = C
         w, u = b - a, c - b
-        u_par = _dot(u, m)[:, None] * m
-        u_perp, mxu = u - u_par, _cross(m, u)
-        A, B = _dot(w, u_perp), _dot(w, mxu)
-        ww, uu, wu = _dot(w, w), _dot(u, u), _dot(w, u_par)
+        u_par = dot_np(u, m)[:, None] * m
+        u_perp, mxu = u - u_par, cross_np(m, u)
+        A, B = dot_np(w, u_perp), dot_np(w, mxu)
+        ww, uu, wu = dot_np(w, w), dot_np(u, u), dot_np(w, u_par)
         rho = np.maximum(np.hypot(A, B), 1e-12)
         # soft IK: a target near the leg's full reach L is approached softly, so the knee does
         # not snap straight: exact up to L0 = max(L - soft, the raw ankle's distance), then
         # L0 + z (1 - exp(-(|d| - L0) / z)) with z = L - L0 (slope 1 at L0, never quite L)
         full = np.sqrt(np.maximum(ww + uu + 2.0 * (wu + rho), 0.0))
-        dn = np.sqrt(_dot(d, d))
-        start = np.maximum(full - self.soft, np.sqrt(_dot(c - a, c - a)))
+        dn = np.sqrt(dot_np(d, d))
+        start = np.maximum(full - self.soft, np.sqrt(dot_np(c - a, c - a)))
         z = np.maximum(full - start, 1e-9)
         dn = np.where(dn > start, start - z * np.expm1(-np.maximum(dn - start, 0.0) / z), dn)
         C = (dn * dn - ww - uu) / 2.0 - wu
@@ -438,24 +392,24 @@ class FootLock:
         phi = psi + np.where(psi > self.hyperextend_tol, -alpha, alpha)   # the raw knee's side
         cos, sin = np.cos(phi)[:, None], np.sin(phi)[:, None]
         u_new = u_par + cos * u_perp + sin * mxu
-        r2 = _swing(w + u_new, d)                                 # then the whole leg about the hip
+        r2 = swing_np(w + u_new, d)                                 # then the whole leg about the hip
         if rot:
             g0, g_hip, g_knee = (x[sel] if x.shape[2] == 2 else x[sel[0], sel[1], 0] for x in chain)
             side = sel[2]
-            r1 = _rotation(m, phi)
+            r1 = rodrigues_np(m, phi)
             g_hip_new = r2 @ g_hip
             g_knee_new = r2 @ (r1 @ g_knee)
-            knee_new = a + _apply(g_hip_new, _OFF_KNEE[side])
-            ankle_new = knee_new + _apply(g_knee_new, _OFF_ANKLE[side])
-            toe_new = ankle_new + _apply(foot_t, _OFF_TOE[side])
+            knee_new = a + apply_np(g_hip_new, _OFF_KNEE[side])
+            ankle_new = knee_new + apply_np(g_knee_new, _OFF_ANKLE[side])
+            toe_new = ankle_new + apply_np(foot_t, _OFF_TOE[side])
             out_r = rotations.copy()
             dancer, frame = sel[0], sel[1]
             out_r[dancer, frame, np.take(HIPS, side)] = np.swapaxes(g0, -1, -2) @ g_hip_new
             out_r[dancer, frame, np.take(KNEES, side)] = np.swapaxes(g_hip_new, -1, -2) @ g_knee_new
             out_r[dancer, frame, np.take(ANKLES, side)] = np.swapaxes(g_knee_new, -1, -2) @ foot_t
         else:
-            knee_new = a + _apply(r2, w)
-            ankle_new = knee_new + _apply(r2, u_new)
+            knee_new = a + apply_np(r2, w)
+            ankle_new = knee_new + apply_np(r2, u_new)
             toe_new = ankle_new + foot_t
             out_r = None
         out_j = joints.copy()

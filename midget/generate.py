@@ -65,13 +65,16 @@ import torch
 
 from midget import skeleton as sk
 from midget.audio.features import MusicFrontend
+from midget.audio.io import AudioStream
 from midget.beatguide import REACH, BeatClock, chunk_beat_input, guided_decode, near_beats
-from midget.bundle import Bundle, default_beat_guide, guide_jerk
+from midget.bundle import Bundle
 from midget.config import CODE_FRAMES
 from midget.errors import MidgetError
 from midget.footlock import FootLock
-from midget.smoothing import SMOOTH, PoseSmoother
+from midget.metrics.prepare import prepare_joints
 from midget.motion import Motion
+from midget.options import GenerationOptions
+from midget.smoothing import PoseSmoother
 from midget.style import AUTO, StyleFollower, check_style, pick_style, profiles
 
 
@@ -102,30 +105,23 @@ def standing_pose(frames: int = CODE_FRAMES) -> np.ndarray:
 
 
 class DanceSession:
-    """Streaming music-to-dance for N dancers; see the module docstring."""
+    """Streaming music-to-dance for `options.dancers` dancers; see the module docstring.
 
-    def __init__(self, bundle: Bundle, seed: int = 0, temperature: float = 1.0,
-                 top_k: int | None = None, lookahead: int | None = None, dancers: int = 1,
-                 seed_joints: np.ndarray | None = None, beat_guide: int | None = None,
-                 foot_lock: bool = True, style: str | None = None, smooth: float = SMOOTH):
-        if dancers < 1:
-            raise MidgetError(f"dancers must be at least 1, got {dancers}")
-        beat_guide = default_beat_guide(bundle.info) if beat_guide is None else beat_guide
-        if beat_guide < 0:
-            raise MidgetError(f"beat_guide must be 0 or more, got {beat_guide}")
+    `options` (midget/options.py) is resolved against the bundle once, here; what the show
+    changes live (seed, temperature, dancers, style) replaces it through the methods below."""
+
+    def __init__(self, bundle: Bundle, options: GenerationOptions | None = None,
+                 seed_joints: np.ndarray | None = None, lookahead: int | None = None):
         if lookahead is not None and lookahead != bundle.cfg.gpt.lookahead_codes:
             raise MidgetError(f"bundle {bundle.name} was trained with lookahead_codes="
                               f"{bundle.cfg.gpt.lookahead_codes}; lookahead {lookahead} needs a bundle trained for it")
         self.bundle = bundle
-        self.guide_jerk = guide_jerk(bundle.info)     # the guidance's jerk penalty (midget.beatguide)
-        self.n = dancers
-        self.seed = seed
-        self.temperature, self.top_k = float(temperature), top_k
+        self.options = (options or GenerationOptions()).for_bundle(bundle.info)
         self.lookahead = bundle.cfg.gpt.lookahead_codes
         self.continuous = not bundle.cfg.ablation.vqvae   # the GPT regresses pose chunks
-        self.beat_guide = int(beat_guide)                 # code pairs drawn per step (midget/beatguide.py)
-        self.smoother = PoseSmoother(dancers, smooth) if smooth else None   # causal low-pass (midget/smoothing.py)
-        self.footlock = FootLock(dancers) if foot_lock else None   # planted feet stay put (midget/footlock.py)
+        n, smooth = self.options.dancers, self.options.smooth
+        self.smoother = PoseSmoother(n, smooth) if smooth else None          # causal low-pass (midget/smoothing.py)
+        self.footlock = FootLock(n) if self.options.foot_lock else None      # planted feet stay put (midget/footlock.py)
         self.clock = BeatClock(bundle.cfg.features)
         self.device = next(bundle.gpt.parameters()).device
         self.dtype = next(bundle.gpt.parameters()).dtype      # the GPT's precision (Bundle.set_precision)
@@ -137,8 +133,18 @@ class DanceSession:
         # auto's follower hears every chunk, so a switch to auto mid-session knows the music
         self.follower = (StyleFollower(bundle.cfg.features, self.styles)
                          if any(s in profiles() for s in self.styles) else None)
-        self.set_style(style)
+        self.set_style(self.options.style)
         self.reset()
+
+    # the settings in use, read from the options
+    n = property(lambda self: self.options.dancers)
+    seed = property(lambda self: self.options.seed)
+    temperature = property(lambda self: self.options.temperature)
+    beat_guide = property(lambda self: self.options.beat_guide)   # code pairs drawn a step (midget/beatguide.py)
+
+    def set_temperature(self, t: float) -> None:
+        """Sample at temperature t (clamped at 0) from the next step on."""
+        self.options = self.options.replace(temperature=max(0.0, float(t)))
 
     # ------------------------------------------------------------------ style
 
@@ -149,6 +155,7 @@ class DanceSession:
         if request == AUTO and self.styles and self.follower is None:
             pick_style(0.0, None, self.styles)    # the one-line error: no style auto could pick
         self.style_request = request
+        self.options = self.options.replace(style=request)
         if not self.styles:
             self.style = None                     # the name of the style in use (None: no styles)
         elif self.auto_style:
@@ -192,11 +199,9 @@ class DanceSession:
         """A fresh dance from the seed pose, keeping the audio stream (frontend, music
         extractor, chunk clock): new seed, optionally a new number of dancers."""
         if seed is not None:
-            self.seed = seed
+            self.options = self.options.replace(seed=seed)
         if dancers is not None:
-            if dancers < 1:
-                raise MidgetError(f"dancers must be at least 1, got {dancers}")
-            self.n = dancers
+            self.options = self.options.replace(dancers=dancers)
         b, n = self.bundle, self.n
         self.generators = [torch.Generator(device="cpu").manual_seed(self.seed + k) for k in range(n)]
         self.cache = b.gpt.init_cache(n)
@@ -227,8 +232,9 @@ class DanceSession:
         if logits is None:
             return None
         logits = logits.float() / self.temperature
-        if self.top_k:
-            kth = torch.topk(logits, min(self.top_k, logits.shape[-1]), dim=-1).values[:, -1:]
+        top_k = self.options.top_k
+        if top_k:
+            kth = torch.topk(logits, min(top_k, logits.shape[-1]), dim=-1).values[:, -1:]
             logits = logits.masked_fill(logits < kth, float("-inf"))
         probs = torch.softmax(logits, -1).cpu()
         return torch.stack([torch.multinomial(probs[i], k, replacement=True, generator=g)
@@ -260,7 +266,8 @@ class DanceSession:
         heard = (self.next_chunk + self.lookahead) * CODE_FRAMES   # the frames its music token covers
         beats = self.clock.around(f0 - REACH, f0 + CODE_FRAMES + REACH, heard)
         self.dec_state, joints, best = guided_decode(self.bundle.vqvae, self.dec_state, up, down, self.recent,
-                                                     near_beats(f0 + np.arange(CODE_FRAMES), beats), self.guide_jerk)
+                                                     near_beats(f0 + np.arange(CODE_FRAMES), beats),
+                                                     self.options.guide_jerk)
         pick = torch.as_tensor(best, device=up.device)[:, None]                          # (N, 1)
         return self._chunk(joints, up.gather(1, pick)[:, 0],
                            None if down is None else down.gather(1, pick)[:, 0])
@@ -279,7 +286,7 @@ class DanceSession:
 
     def _gpt_step(self, token: torch.Tensor) -> PoseChunk:
         logits_up, logits_down = self._logits(token)
-        if self.beat_guide > 1 and not self.continuous and self.temperature > 0:
+        if self.options.guided and not self.continuous:
             return self._guided(self._float(logits_up), self._float(logits_down))
         return self._emit(self._sample(self._float(logits_up)), self._sample(self._float(logits_down)))
 
@@ -346,27 +353,22 @@ class DanceSession:
         return self._frames(self.frontend.flush(), False)
 
 
-def warm_up(bundle: Bundle, dancers: int = 1, beat_guide: int | None = None) -> None:
+def warm_up(bundle: Bundle, options: GenerationOptions | None = None) -> None:
     """One second of silence through a throwaway session, so that a compiled bundle
-    (`Bundle.compile_step`) builds its graphs for this number of dancers before a show starts;
-    then it is sealed (`Bundle.seal_compiled`): another number of dancers later runs eager
-    steps rather than stopping the show for a compile."""
-    session = DanceSession(bundle, dancers=dancers, beat_guide=beat_guide)
+    (`Bundle.compile_step`) builds its graphs for `options.dancers` dancers (and its guidance)
+    before a show starts; then it is sealed (`Bundle.seal_compiled`): another number of dancers
+    later runs eager steps rather than stopping the show for a compile."""
+    session = DanceSession(bundle, options)
     rate = bundle.cfg.features.sample_rate
     session.push(np.zeros(rate, np.float32), rate)
     bundle.seal_compiled()
 
 
-def generate(bundle: Bundle, song, sr: int | None = None, seed: int = 0, temperature: float = 1.0,
-             top_k: int | None = None, dancers: int = 1, block: int = 1 << 15,
-             beat_guide: int | None = None, foot_lock: bool = True, style: str | None = None,
-             smooth: float = SMOOTH) -> Motion:
+def generate(bundle: Bundle, song, sr: int | None = None, options: GenerationOptions | None = None,
+             block: int = 1 << 15) -> Motion:
     """A whole song (path or array at `sr`) -> Motion; the streaming session over the file
-    (read block by block, so memory grows with the dance, not with the audio). `style`: a
-    name the bundle knows, "auto" or None (DanceSession)."""
-    from midget.audio.io import AudioStream
-    session = DanceSession(bundle, seed=seed, temperature=temperature, top_k=top_k, dancers=dancers,
-                           beat_guide=beat_guide, foot_lock=foot_lock, style=style, smooth=smooth)
+    (read block by block, so memory grows with the dance, not with the audio)."""
+    session = DanceSession(bundle, options)
     chunks: list[PoseChunk] = []
     with contextlib.ExitStack() as stack:
         if isinstance(song, np.ndarray):
@@ -381,7 +383,7 @@ def generate(bundle: Bundle, song, sr: int | None = None, seed: int = 0, tempera
             chunks.extend(session.push(x, sr))
             samples += len(x)
     chunks.extend(session.flush())
-    return chunks_to_motion(chunks, frames=int(np.ceil(samples / sr * 60)), dancers=dancers)
+    return chunks_to_motion(chunks, frames=int(np.ceil(samples / sr * 60)), dancers=session.n)
 
 
 def chunks_to_motion(chunks: list[PoseChunk], frames: int | None = None, dancers: int = 1) -> Motion:
@@ -399,14 +401,13 @@ def chunks_to_motion(chunks: list[PoseChunk], frames: int | None = None, dancers
     return Motion(joints=joints, fps=60.0, codes_up=up, codes_down=down, rotations=rots)
 
 
-def dances_for_split(bundle: Bundle, real, progress=None, label: str | None = None,
-                     beat_guide: int | None = None, foot_lock: bool = True, smooth: float = SMOOTH) -> dict:
+def dances_for_split(bundle: Bundle, real, options: GenerationOptions | None = None, progress=None,
+                     label: str | None = None) -> dict:
     """A dance for the song of every sequence of an evaluated split (`real`, a
-    `midget.metrics.sources.RealSource`), seed k for the k-th sequence so the dancers of one
-    song differ: the set `midget eval` scores a bundle by. Returns name -> joints
-    (T, 24, 3), 60 fps, y-up, checked by `prepare_joints`."""
-    from midget.metrics.prepare import prepare_joints
-
+    `midget.metrics.sources.RealSource`), one dancer each, seed `options.seed` + k for the k-th
+    sequence so the dancers of one song differ: the set `midget eval` scores a bundle by.
+    Returns name -> joints (T, 24, 3), 60 fps, y-up, checked by `prepare_joints`."""
+    options = (options or GenerationOptions()).replace(dancers=1)
     label = label or bundle.name
     names = real.split_names
     out = {}
@@ -414,6 +415,6 @@ def dances_for_split(bundle: Bundle, real, progress=None, label: str | None = No
         song = real.music_file(name)
         if song is None:
             raise MidgetError(f"{name}: no music file to generate a dance for")
-        motion = generate(bundle, song, seed=k, beat_guide=beat_guide, foot_lock=foot_lock, smooth=smooth)
+        motion = generate(bundle, song, options=options.replace(seed=options.seed + k))
         out[name] = prepare_joints(motion.joints, motion.fps, "y", f"{label} on {song}")
     return out

@@ -21,6 +21,9 @@ import torch
 from midget.audio.io import resample
 from midget.bundle import Bundle
 from midget.generate import DanceSession, generate
+from midget.options import GenerationOptions
+
+GREEDY = GenerationOptions(temperature=0.0)    # greedy codes: what the precisions are compared by
 
 
 def code_agreement(ref: Bundle, other: Bundle, audio: np.ndarray, sr: int) -> dict:
@@ -28,8 +31,8 @@ def code_agreement(ref: Bundle, other: Bundle, audio: np.ndarray, sr: int) -> di
     rate = ref.cfg.features.sample_rate
     audio = resample(np.asarray(audio, np.float32), sr, rate)
     hop = ref.cfg.features.hop              # one frame a push: at most one chunk a push
-    a = DanceSession(ref, temperature=0.0)
-    b = DanceSession(other, temperature=0.0)
+    a = DanceSession(ref, GREEDY)
+    b = DanceSession(other, GREEDY)
     same_up = same_down = steps = 0
     seconds = {"ref": 0.0, "other": 0.0}
     for i in range(0, len(audio) - hop + 1, hop):
@@ -46,8 +49,8 @@ def code_agreement(ref: Bundle, other: Bundle, audio: np.ndarray, sr: int) -> di
             same_down += int(a.prev_down is None or torch.equal(a.prev_down.cpu(), b.prev_down.cpu()))
             b.prev_up = a.prev_up.to(b.device)              # the same history for the next step
             b.prev_down = None if a.prev_down is None else a.prev_down.to(b.device)
-    free_a = generate(ref, audio, rate, temperature=0.0)
-    free_b = generate(other, audio, rate, temperature=0.0)
+    free_a = generate(ref, audio, rate, GREEDY)
+    free_b = generate(other, audio, rate, GREEDY)
     up_a, up_b, down_a, down_b = (np.atleast_2d(m) for m in (
         free_a.codes_up, free_b.codes_up, free_a.codes_down, free_b.codes_down))   # (1, S)
     diff = np.flatnonzero((up_a != up_b).any(0) | (down_a != down_b).any(0))

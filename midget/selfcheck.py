@@ -33,13 +33,18 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from safetensors import safe_open
 from safetensors.numpy import load_file, save_file
 
 from midget.audio.features import BEAT_FLAG, ONSET_FLAG, MusicFrontend, column
-from midget.beatguide import BEAT_GUIDE
 from midget.bundle import Bundle
+from midget.data.synthetic import render_song
 from midget.errors import MidgetError
 from midget.generate import DanceSession, generate
+from midget.options import BEAT_GUIDE, GenerationOptions
+
+GREEDY = GenerationOptions(temperature=0.0, foot_lock=False, smooth=0.0)   # the model's own greedy codes and joints
+DANCE = GenerationOptions(seed=0, beat_guide=BEAT_GUIDE)                  # the default dance, as live
 
 REFERENCE_FILE = "selfcheck.safetensors"
 SONG = {"style": "house", "seconds": 10.0, "seed": 0}   # midget.data.synthetic.render_song
@@ -56,7 +61,6 @@ class Check:
 
 
 def reference_song() -> tuple[np.ndarray, int]:
-    from midget.data.synthetic import render_song
     return render_song(SONG["style"], SONG["seconds"], seed=SONG["seed"])
 
 
@@ -65,7 +69,7 @@ class ForcedSession(DanceSession):
     chunks < t (not its own choices); the logits of every step are kept."""
 
     def __init__(self, bundle: Bundle, codes_up: np.ndarray, codes_down: np.ndarray):
-        super().__init__(bundle, temperature=0.0, beat_guide=0, foot_lock=False, smooth=0.0)  # the decoder itself
+        super().__init__(bundle, GREEDY.replace(beat_guide=0))  # the decoder itself
         self.forced_up, self.forced_down = codes_up, codes_down
         self.logits: list[tuple[torch.Tensor, torch.Tensor]] = []
 
@@ -100,11 +104,11 @@ def generated(bundle: Bundle) -> dict[str, np.ndarray]:
     _guard(bundle)
     audio, sr = reference_song()
     feats = MusicFrontend(bundle.cfg.features).extract(audio, sr)                    # (T, D)
-    greedy = generate(bundle, audio, sr, temperature=0.0, foot_lock=False, smooth=0.0)
+    greedy = generate(bundle, audio, sr, GREEDY)
     forced = ForcedSession(bundle, greedy.codes_up, greedy.codes_down)
     _feed(forced, audio, sr)
     top_up, top_down = _top2(forced.logits)
-    dance = generate(bundle, audio, sr, seed=0, beat_guide=BEAT_GUIDE)
+    dance = generate(bundle, audio, sr, DANCE)
     return {"features": feats, "greedy_up": greedy.codes_up, "greedy_down": greedy.codes_down,
             "greedy_top_up": top_up, "greedy_top_down": top_down, "greedy_joints": greedy.joints,
             "dance_up": dance.codes_up, "dance_down": dance.codes_down}
@@ -127,7 +131,6 @@ def load_reference(bundle: Bundle) -> tuple[dict[str, np.ndarray], dict[str, str
     if not path.is_file():
         raise MidgetError(f"{path}: no selfcheck reference for bundle {bundle.name} "
                           f"(`midget selfcheck --bundle {bundle.name} --record` writes one)")
-    from safetensors import safe_open
     try:
         with safe_open(str(path), "np") as f:
             meta = f.metadata() or {}
@@ -205,7 +208,7 @@ def check(bundle: Bundle) -> tuple[list[Check], dict[str, str]]:
     out.append(compare_gpt(_top2(forced.logits), ref, greedy))
     joints = np.concatenate([c.joints[0] for c in chunks])[:len(ref["greedy_joints"])]
     out.append(compare_joints(joints, ref["greedy_joints"]))
-    dance = generate(bundle, audio, sr, seed=0, beat_guide=BEAT_GUIDE)
+    dance = generate(bundle, audio, sr, DANCE)
     out.append(compare_dance(dance.codes_up, dance.codes_down, ref))
     return out, meta
 

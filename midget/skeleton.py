@@ -180,6 +180,58 @@ def yaw_matrix(angle: torch.Tensor) -> torch.Tensor:
     return torch.stack([c, zero, s, zero, one, zero, -s, zero, c], -1).unflatten(-1, (3, 3))
 
 
+# ----------------------------------------------------------------------------- rotation helpers (numpy)
+# Plain numpy on (..., 3) vectors and (..., 3, 3) matrices in float64, for the clean-up of what
+# leaves a session (the foot lock's two-bone IK, the smoother's shortest arcs), frame by frame.
+
+_EYE = np.eye(3)
+_I1, _I2 = [1, 2, 0], [2, 0, 1]
+
+
+def cross_np(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., _I1] * b[..., _I2] - a[..., _I2] * b[..., _I1]
+
+
+def dot_np(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return (a * b).sum(-1)
+
+
+def unit_np(a: np.ndarray) -> np.ndarray:
+    return a / np.maximum(np.sqrt(dot_np(a, a)), 1e-12)[..., None]
+
+
+def skew_np(k: np.ndarray) -> np.ndarray:
+    """(..., 3) -> (..., 3, 3), [k]x v = k x v."""
+    out = np.zeros(k.shape + (3,))
+    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
+    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = k[..., 2], -k[..., 1], k[..., 0]
+    return out
+
+
+def rodrigues_np(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rodrigues: unit axes (..., 3) and angles (...,) -> (..., 3, 3)."""
+    s, c = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
+    return c * _EYE + s * skew_np(axis) + (1.0 - c) * (axis[..., :, None] * axis[..., None, :])
+
+
+def axis_angle_to_matrix_np(aa: np.ndarray) -> np.ndarray:
+    """numpy Rodrigues: axis-angle vectors (..., 3) -> (..., 3, 3)."""
+    angle = np.sqrt(dot_np(aa, aa))
+    return rodrigues_np(aa / np.maximum(angle, 1e-12)[..., None], angle)
+
+
+def swing_np(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Minimal rotation (..., 3, 3) taking direction a onto direction b (not opposite)."""
+    a, b = unit_np(a), unit_np(b)
+    k = skew_np(cross_np(a, b))
+    return _EYE + k + (k @ k) / (1.0 + np.maximum(dot_np(a, b), -1.0 + 1e-9))[..., None, None]
+
+
+def apply_np(m: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Matrices (..., 3, 3) times vectors (..., 3)."""
+    return (m @ v[..., None])[..., 0]
+
+
 # ----------------------------------------------------------------------------- kinematics
 
 def fk(rotations: torch.Tensor, root_translation: torch.Tensor | None = None,

@@ -38,9 +38,8 @@ import torch
 
 from midget import skeleton as sk
 from midget.errors import MidgetError
-from midget.footlock import axis_angle_matrix
+from midget.skeleton import axis_angle_to_matrix_np as axis_angle_matrix
 
-SMOOTH = 0.5                    # the sessions' default smoothing: one frame of delay (0: off)
 NEAR_HALF_TURN = np.pi - 1e-3   # a relative rotation this large has no reliable shortest arc
 
 

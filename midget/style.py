@@ -1,16 +1,10 @@
-"""Dance styles: the style of a training sequence from its name, and `auto`: a style from the music.
+"""Dance styles: a bundle's style names checked (`check_style`), and `auto`: a style from the music.
 
 A style-conditioned GPT (`GPTConfig.styles`, the style names in embedding order) adds one
-learned embedding per style to every music token (midget/models/gpt.py). Two things here:
+learned embedding per style to every music token (midget/models/gpt.py). A training
+sequence's style comes from the genre code of its name (`midget.data.genres.style_of`, the one
+mapping training uses). Here:
 
-- `style_of(name)`: a sequence's style from the genre code of its AIST++-layout name
-  (``g{GENRE}_s..._m..._ch..``), the one mapping training uses. The codes: the built-in
-  synthetic corpus's (`midget.data.synth.music.STYLE_SPECS`: HS house, ..., WZ waltz), Dance
-  with Melody's (`midget.data.dwm.GENRES`: DC cha-cha, DR rumba, DT tango, DW waltz), AIST++'s
-  ten genres and the CMU salsa import's SA. A genre is one style wherever it comes from: the
-  synthetic corpus's waltz and Dance with Melody's share the name "waltz" (and AIST++'s HO the
-  synthetic "house"), so in a mix of the two they share one embedding. A mixed corpus's source
-  tag (``gM0HS...``, midget/data/mix.py) is skipped.
 - `auto`: the style picked from what the causal frontend has heard (`StyleFollower`, the last
   12 s of feature frames): the tempo and the meter of an onset envelope (the frontend's onset
   strength plus the rise of its low mel bands): the beat period is the envelope's strongest
@@ -30,43 +24,11 @@ from functools import lru_cache
 
 import numpy as np
 
+from midget.audio.features import column
+from midget.data.synth.music import STYLE_SPECS
 from midget.errors import MidgetError
 
 AUTO = "auto"
-
-# AIST++'s genre codes (Li et al. 2021) and the CMU salsa import's (midget/data/realmotion.py).
-AISTPP_GENRES = {"BR": "breaking", "PO": "popping", "LO": "locking", "MH": "middle-hip-hop",
-                 "LH": "la-hip-hop", "HO": "house", "WA": "waacking", "KR": "krump",
-                 "JS": "street-jazz", "JB": "ballet-jazz", "SA": "salsa"}
-
-
-@lru_cache(maxsize=1)
-def genre_styles() -> dict[str, str]:
-    """Genre code of a sequence name -> style name, for every corpus the project reads."""
-    from midget.data import dwm
-    from midget.data.synth.music import STYLE_SPECS
-    table = dict(AISTPP_GENRES)
-    table.update({spec.code: name for name, spec in STYLE_SPECS.items()})
-    table.update({dwm.GENRES[k]: dwm.STYLES[k] for k in dwm.GENRES})
-    return table
-
-
-def style_of(name: str) -> str:
-    """The style of a sequence from its name's genre code (module docstring)."""
-    import re
-
-    from midget.data.aistpp import parse_name
-    genre = parse_name(name)["genre"]
-    code = re.sub(r"^M\d+", "", genre)        # a mix's source tag (M0, M1, ...) in front
-    table = genre_styles()
-    if code not in table:
-        raise MidgetError(f"{name}: genre code {code!r} names no style; known codes: {', '.join(sorted(table))}")
-    return table[code]
-
-
-def corpus_styles(names) -> tuple[str, ...]:
-    """The styles of these sequences, sorted: what `train gpt --styles` gives the GPT."""
-    return tuple(sorted({style_of(n) for n in names}))
 
 
 def check_style(style: str | None, styles: tuple[str, ...], where: str = "--style") -> str | None:
@@ -105,7 +67,6 @@ def profiles() -> dict[str, Profile]:
     """Style name -> Profile for every style `auto` can pick: the synthetic styles' own
     (midget/data/synth/music.py) and the ballroom dances'; the synthetic waltz range
     (84-108, 3/4) covers the ballroom one."""
-    from midget.data.synth.music import STYLE_SPECS
     out = {name: Profile(tuple(map(float, spec.bpm)), spec.meter) for name, spec in STYLE_SPECS.items()}
     for name, p in _ballroom().items():
         out.setdefault(name, p)
@@ -164,7 +125,6 @@ def _autocorr(x: np.ndarray, lag: int) -> float:
 def accent_envelope(frames: np.ndarray, cfg) -> np.ndarray:
     """(F-1,) the onset envelope `auto` reads: the frontend's onset strength plus the rise of the
     low mel bands (the bass and kick that mark a bar's first beat), each divided by its spread."""
-    from midget.audio.features import column
     onset = frames[1:, column(cfg, "onset_strength")].astype(np.float64)
     mel = frames[:, column(cfg, "mel_00"):column(cfg, "mel_00") + LOW_MELS].astype(np.float64)
     low = np.maximum(np.diff(mel, axis=0), 0.0).sum(1)

@@ -24,6 +24,7 @@ from midget.models.pose_regressor import DOWN_CHUNK, UP_CHUNK, ChunkPoses, PoseR
 from midget.models.vqvae import MotionVQVAE
 from midget.train import gpt as G
 from midget.train.vqvae import train_vqvae
+from midget.options import GenerationOptions
 
 DATA = "synthetic:8x4"
 
@@ -74,13 +75,13 @@ def test_a_config_saved_before_the_switches_loads_with_every_switch_on(tmp_path)
 
     d = save_bundle(tiny_bundle(), tmp_path / "b")
     audio, _ = click_track(120, 2.0, 44100)
-    before = generate(load_bundle(d), audio, 44100, seed=1)
+    before = generate(load_bundle(d), audio, 44100, options=GenerationOptions(seed=1))
     meta = json.loads((d / "bundle.json").read_text())
     del meta["config"]["ablation"]
     for stage in ("vqvae_train", "gpt_train"):
         del meta["config"][stage]["single_step"]
     (d / "bundle.json").write_text(json.dumps(meta))
-    after = generate(load_bundle(d), audio, 44100, seed=1)
+    after = generate(load_bundle(d), audio, 44100, options=GenerationOptions(seed=1))
     np.testing.assert_array_equal(before.joints, after.joints)
     np.testing.assert_array_equal(before.codes_down, after.codes_down)
 
@@ -216,9 +217,9 @@ def test_every_variant_trains_a_few_steps_and_generates(stage1, variant):
     b = load_bundle(r["bundle"])
     assert b.cfg.ablation == v.ablation and b.cfg.gpt_train.single_step == v.single_step
     audio, _ = click_track(120, 2.0, 44100)
-    m = generate(b, audio, 44100, seed=0)
+    m = generate(b, audio, 44100, options=GenerationOptions(seed=0))
     assert m.joints.shape == (120, 24, 3) and np.isfinite(m.joints).all()
-    session, chunks, i = DanceSession(b, seed=0), [], 0                 # streamed in odd blocks
+    session, chunks, i = DanceSession(b, GenerationOptions(seed=0)), [], 0                 # streamed in odd blocks
     for n in np.random.default_rng(0).integers(1, 7000, size=40):
         chunks += session.push(audio[i:i + n], 44100)
         i += n

@@ -7,6 +7,7 @@ import pytest
 
 from conftest import dwm_song
 from midget.bundle import WEIGHTS_DIR, available, load_bundle
+from midget.options import GenerationOptions
 
 BALLROOM = ("cha-cha", "rumba", "tango", "waltz")
 
@@ -31,7 +32,7 @@ def test_ballroom_model_dances_a_test_song_in_its_style(folder, expected):
     from midget.generate import DanceSession, chunks_to_motion
 
     audio, sr = dwm_song(folder, 20.0)
-    session = DanceSession(load_bundle("ballroom"), seed=0)
+    session = DanceSession(load_bundle("ballroom"), GenerationOptions(seed=0))
     chunks = session.push(audio, sr) + session.flush()
     assert chunks[-1].style == expected
     joints = chunks_to_motion(chunks).joints

@@ -14,6 +14,7 @@ from midget.data.paired import frame_beat_inputs
 from midget.errors import MidgetError
 from midget.generate import DanceSession, generate
 from midget.train import gpt as G
+from midget.options import GenerationOptions
 
 
 def flags_at(beats, frames: int, bpm: float) -> np.ndarray:
@@ -79,7 +80,7 @@ def test_session_feeds_the_gpt_what_training_computes(song, lookahead, one_torch
     forward (MusicToDance) gives the session's logits."""
     audio, sr = song
     b = tiny_bundle(lookahead=lookahead, beat_dim=BEAT_INPUTS)
-    s = DanceSession(b, beat_guide=0)
+    s = DanceSession(b, GenerationOptions(beat_guide=0))
     seen, logits = [], []
     real = s._logits
 
@@ -120,8 +121,8 @@ def test_session_feeds_the_gpt_what_training_computes(song, lookahead, one_torch
 def test_streaming_equals_offline_with_beat_inputs(song):
     audio, sr = song
     b = tiny_bundle(beat_dim=BEAT_INPUTS)
-    offline = generate(b, audio, sr, seed=1)
-    s = DanceSession(b, seed=1)
+    offline = generate(b, audio, sr, options=GenerationOptions(seed=1))
+    s = DanceSession(b, GenerationOptions(seed=1))
     chunks = []
     for i in range(0, len(audio), 777):
         chunks += s.push(audio[i:i + 777], sr)
@@ -158,7 +159,7 @@ def test_cli_trains_a_gpt_with_beat_inputs_and_the_pll_tracker(tmp_path, capsys,
     b = load_bundle(tmp_path / "gpt" / "bundle")
     assert b.cfg.gpt.beat_dim == BEAT_INPUTS and b.cfg.features.beat_tracker == "pll"
     audio, sr = click_track(100, 3.0, 44100)[0], 44100
-    assert np.isfinite(generate(b, audio, sr, seed=0).joints).all()
+    assert np.isfinite(generate(b, audio, sr, options=GenerationOptions(seed=0)).joints).all()
     with pytest.raises(MidgetError, match="--beat-tracker must be one of grid, pll, got 'metronome'"):
         G.train_gpt(tmp_path / "vq", "synthetic:6x8", tmp_path / "x", steps=1, cache_dir=cache,
                     progress=False, beat_tracker="metronome")
@@ -169,7 +170,7 @@ def test_step_bench_takes_the_beat_clock_step_by_step(one_torch_thread):
     inputs over a click-free noise stream are what `beat_inputs` gives for those frames."""
     import dataclasses
 
-    from midget.models.bench import StepBench
+    from midget.bench import StepBench
 
     cfg = preset("tiny")
     cfg = dataclasses.replace(cfg, gpt=dataclasses.replace(cfg.gpt, beat_dim=BEAT_INPUTS))
@@ -183,7 +184,7 @@ def test_step_bench_takes_the_beat_clock_step_by_step(one_torch_thread):
 
 
 def test_bench_gpt_times_a_rigged_decoder_with_beat_inputs(capsys, one_torch_thread):
-    from midget.models.bench import bench_gpt
+    from midget.bench import bench_gpt
 
     [row] = bench_gpt(presets=("tiny",), steps=4, recompute_steps=2, threads=1, pose="rotations",
                       beat_input=True)

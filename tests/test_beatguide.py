@@ -7,7 +7,8 @@ from midget.audio.features import BEAT_FLAG, FeatureConfig, column, feature_dim
 from midget.audio.signals import click_track
 from midget.beatguide import SIGMA, BeatClock, chunk_scores, near_beats
 from midget.generate import DanceSession, generate
-from midget.metrics.beats import beat_align_score, motion_beats
+from midget.beats import beat_align_score, motion_beats
+from midget.options import GenerationOptions
 from conftest import tiny_bundle
 
 
@@ -96,8 +97,8 @@ def test_guidance_puts_the_pauses_of_a_dance_on_the_clicks():
     for seed in range(3):
         # the decoder's own motion, which guidance scores (the foot lock reshapes random legs,
         # the smoothing delays the pauses)
-        plain = generate(bundle, audio, sr, seed=seed, beat_guide=0, foot_lock=False, smooth=0.0).joints
-        guided = generate(bundle, audio, sr, seed=seed, beat_guide=8, foot_lock=False, smooth=0.0).joints
+        plain = generate(bundle, audio, sr, options=GenerationOptions(seed=seed, beat_guide=0, foot_lock=False, smooth=0.0)).joints
+        guided = generate(bundle, audio, sr, options=GenerationOptions(seed=seed, beat_guide=8, foot_lock=False, smooth=0.0)).joints
         ba_plain = beat_align_score(beats, motion_beats(plain))
         ba_guided = beat_align_score(beats, motion_beats(guided))
         print(f"seed {seed}: BA plain {ba_plain:.3f}, guided {ba_guided:.3f}")
@@ -106,9 +107,10 @@ def test_guidance_puts_the_pauses_of_a_dance_on_the_clicks():
 
 def test_the_jerk_penalty_is_the_bundles():
     """The shipped models record theirs; a bundle without one scores without the term."""
-    from midget.bundle import guide_jerk, read_info
+    from midget.bundle import read_info
 
-    assert guide_jerk(read_info("default")) == 1.5
-    assert guide_jerk(read_info("ballroom")) == 1.5
-    assert guide_jerk({}) == 0.0
-    assert DanceSession(tiny_bundle(), beat_guide=2).guide_jerk == 0.0
+    jerk = lambda info: GenerationOptions().for_bundle(info).guide_jerk  # noqa: E731
+    assert jerk(read_info("default")) == 1.5
+    assert jerk(read_info("ballroom")) == 1.5
+    assert jerk({}) == 0.0
+    assert DanceSession(tiny_bundle(), GenerationOptions(beat_guide=2)).options.guide_jerk == 0.0

@@ -7,6 +7,7 @@ import soundfile as sf
 from conftest import tiny_bundle
 from midget.audio.signals import click_track
 from midget.bundle import save_bundle
+from midget.options import GenerationOptions
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +22,7 @@ def setup(tmp_path_factory):
 def test_engine_bench_on_a_file_stops_at_the_seconds_asked(setup):
     from app.bench_live import bench_live
 
-    r = bench_live(tiny_bundle(), seconds=1.0, path=str(setup / "song.wav"), dancers=2)
+    r = bench_live(tiny_bundle(), options=GenerationOptions(dancers=2), seconds=1.0, path=str(setup / "song.wav"))
     assert r["sr"] == 44100 and r["dancers"] == 2 and 1.0 <= r["seconds"] < 1.5
     assert r["steps"] > 3 and np.isfinite(r["latency_ms_p99"]) and r["dropped"] == 0
 

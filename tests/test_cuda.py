@@ -1,3 +1,4 @@
+from midget.options import GenerationOptions
 """The CUDA path, on a real GPU (skipped without one; scripts/gpu_check.sh runs these).
 
 Each test compares the GPU against a known answer: the banded full forward (cache), the
@@ -77,8 +78,8 @@ def test_streaming_equals_offline_on_gpu(song):
 
     audio, sr = song
     bundle = tiny_bundle().to("cuda")
-    offline = generate(bundle, audio, sr, seed=1, dancers=3)
-    s = DanceSession(bundle, seed=1, dancers=3)
+    offline = generate(bundle, audio, sr, options=GenerationOptions(seed=1, dancers=3))
+    s = DanceSession(bundle, GenerationOptions(seed=1, dancers=3))
     rng = np.random.default_rng(0)
     chunks, i = [], 0
     while i < len(audio):
@@ -109,7 +110,7 @@ def test_half_precision_runs_on_gpu(song, precision):
 
     audio, sr = song
     low = tiny_bundle().to("cuda").set_precision(precision)
-    m = generate(low, audio, sr, seed=0, dancers=2)
+    m = generate(low, audio, sr, options=GenerationOptions(seed=0, dancers=2))
     assert np.isfinite(m.joints).all()
     r = code_agreement(tiny_bundle().to("cuda"), low, audio, sr)
     print(f"\n{precision} vs fp32 on CUDA, same history: {r['agree_up']:.1%} / {r['agree_down']:.1%}")
@@ -118,7 +119,7 @@ def test_half_precision_runs_on_gpu(song, precision):
 
 def test_batched_dancers_on_gpu_match_single_dancer_greedy():
     from midget.config import preset
-    from midget.models.bench import StepBench
+    from midget.bench import StepBench
 
     def codes(dancers):
         b = StepBench(preset("small"), seed=0, device="cuda")

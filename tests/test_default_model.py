@@ -3,6 +3,7 @@
 import numpy as np
 
 from midget.bundle import WEIGHTS_DIR, available, load_bundle
+from midget.options import GenerationOptions
 
 
 def test_default_model_is_shipped_verified_and_under_25_mb():
@@ -19,7 +20,7 @@ def test_default_model_dances_to_a_synthetic_song():
     from midget.generate import generate
 
     audio, sr = render_song("house", 8.0, seed=3)
-    m = generate(load_bundle("default"), audio, sr, seed=0)
+    m = generate(load_bundle("default"), audio, sr, options=GenerationOptions(seed=0))
     assert m.joints.shape == (480, 24, 3) and np.isfinite(m.joints).all()
     speed = np.linalg.norm(np.diff(m.joints, axis=0), axis=-1).mean() * 60  # m/s, mean over joints
     assert 0.02 < speed < 3.0                       # it moves, and like a body, not noise

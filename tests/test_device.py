@@ -68,7 +68,7 @@ def test_batched_bench_step_serves_every_dancer_alike():
     """B dancers of one song from the same start code, greedy: every dancer's codes equal
     the single dancer's (batching changes the cost, not the dance)."""
     from midget.config import preset
-    from midget.models.bench import StepBench
+    from midget.bench import StepBench
 
     def codes(dancers: int) -> np.ndarray:
         b = StepBench(preset("tiny"), seed=0)

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from midget.data.distill import guided_name
+from midget.distill import guided_name
 from midget.errors import MidgetError
+from midget.options import GenerationOptions
 
 
 def test_guided_names_keep_the_song_and_mark_the_dancer():
@@ -24,7 +25,7 @@ def test_distilled_corpus_is_the_guided_dances_and_init_starts_from_the_bundle(t
 
     from midget.bundle import load_bundle, read_info, update_info
     from midget.data.aistpp import AISTDataset
-    from midget.data.distill import distill_corpus
+    from midget.distill import distill_corpus
     from midget.generate import generate
     from midget.train.gpt import train_gpt
     from midget.train.loop import resolve_data
@@ -46,7 +47,7 @@ def test_distilled_corpus_is_the_guided_dances_and_init_starts_from_the_bundle(t
     assert m["guided"] == [guided_name(n) for n in train] and m["draws"] == 2
     for k in (0, len(train) - 1):   # the k-th train song danced with seed k, written losslessly
         song = source.music_path(train[k])
-        want = generate(bundle, song, seed=k, beat_guide=2, foot_lock=False, smooth=0.0).joints
+        want = generate(bundle, song, options=GenerationOptions(seed=k, beat_guide=2, foot_lock=False, smooth=0.0)).joints
         got = ds.load(guided_name(train[k]), require_music=True)
         assert got.music_path.samefile(song)
         np.testing.assert_allclose(got.joints, want, atol=1e-4)   # metres: axis-angle round trip

@@ -9,6 +9,7 @@ from midget import skeleton as sk
 from midget.audio.signals import click_track
 from midget.errors import MidgetError
 from midget.generate import PoseChunk, generate
+from midget.options import GenerationOptions
 
 
 @pytest.fixture(scope="module")
@@ -37,9 +38,9 @@ def test_timeline_interpolates_holds_and_bounds_memory():
 def test_engine_in_virtual_time_equals_offline_generate(bundle):
     audio, _ = click_track(120, 3.0, 48000)
     src = ArraySource(audio, 48000, blocksize=777)
-    eng = Engine(bundle, src, seed=5)
+    eng = Engine(bundle, src, GenerationOptions(seed=5))
     eng.run_virtual()
-    offline = generate(bundle, audio, 48000, seed=5)
+    offline = generate(bundle, audio, 48000, options=GenerationOptions(seed=5))
     got = eng.timeline.window(0, offline.frames)[0]
     np.testing.assert_array_equal(got, offline.joints)
     assert eng.stats.steps > 0 and eng.stats.dropped == 0 and eng.stats.bpm >= 0
@@ -52,7 +53,7 @@ def test_engine_in_virtual_time_equals_offline_generate(bundle):
 def test_engine_on_the_audio_clock_in_real_time(bundle):
     audio, _ = click_track(120, 1.5, 16000)
     src = ArraySource(audio, 16000, playback=False, blocksize=160)
-    eng = Engine(bundle, src, seed=0)
+    eng = Engine(bundle, src, GenerationOptions(seed=0))
     eng.start()
     import time
     poses = []
@@ -96,7 +97,7 @@ def test_timeline_sample_says_how_far_a_pose_is_held():
 def test_late_frames_are_counted_with_the_longest_hold(bundle):
     audio, _ = click_track(120, 2.0, 48000)
     # a display delay of -0.5 s asks for poses half a second ahead of the clock: each is late
-    eng = Engine(bundle, ArraySource(audio, 48000, blocksize=480), seed=1, display_delay_s=-0.5)
+    eng = Engine(bundle, ArraySource(audio, 48000, blocksize=480), GenerationOptions(seed=1), display_delay_s=-0.5)
     eng.run_virtual(until_s=1.0)
     ahead = eng.audio_time * 60 + 30 - (eng.timeline.end - 1)   # frames beyond the newest
     assert ahead > 0 and eng.stats.late_frames == 0
@@ -107,7 +108,7 @@ def test_late_frames_are_counted_with_the_longest_hold(bundle):
     eng.toggle_pause()                                       # a paused dance holds on purpose
     eng.pose_now()
     assert eng.stats.late_frames == 2
-    on_time = Engine(bundle, ArraySource(audio, 48000, blocksize=480), seed=1)   # the default delay
+    on_time = Engine(bundle, ArraySource(audio, 48000, blocksize=480), GenerationOptions(seed=1))   # the default delay
     on_time.run_virtual(until_s=1.0)
     assert on_time.pose_now() is not None and on_time.stats.late_frames == 0
 
@@ -117,7 +118,7 @@ def test_the_next_step_is_due_one_chunk_of_audio_after_the_last(bundle):
 
     audio, _ = click_track(120, 3.0, 48000)
     src = ArraySource(audio, 48000, blocksize=640)          # 10 blocks a chunk (6400 samples)
-    eng = Engine(bundle, src, seed=2)
+    eng = Engine(bundle, src, GenerationOptions(seed=2))
     assert eng.step_due_in_s() is None                       # no step yet
     eng.run_virtual(until_s=1.0)
     due = eng.step_due_in_s()
@@ -207,9 +208,9 @@ def test_a_rigged_engine_carries_the_models_rotations_frame_aligned():
 
     bundle = rig_bundle()
     audio, _ = click_track(120, 2.0, 48000)
-    eng = Engine(bundle, ArraySource(audio, 48000, blocksize=777), seed=5)
+    eng = Engine(bundle, ArraySource(audio, 48000, blocksize=777), GenerationOptions(seed=5))
     eng.run_virtual()
-    offline = generate(bundle, audio, 48000, seed=5)
+    offline = generate(bundle, audio, 48000, options=GenerationOptions(seed=5))
     assert eng.rigged and offline.rotations is not None
     np.testing.assert_array_equal(eng.timeline.window(0, offline.frames)[0], offline.joints)
     np.testing.assert_array_equal(eng.timeline.rotation_window(0, offline.frames)[0], offline.rotations)

@@ -5,7 +5,7 @@ import numpy as np
 from app.cli import main
 from conftest import tiny_bundle
 from midget.bundle import save_bundle
-from midget.config import BEAT_GUIDE
+from midget.options import BEAT_GUIDE
 from midget.data.synthetic import generate_corpus
 
 

@@ -10,6 +10,7 @@ from midget import skeleton as sk
 from midget.errors import MidgetError
 from midget.footlock import ANKLES, FootLock, HIPS, KNEES, TOES
 from midget.metrics import physical as ph
+from midget.options import GenerationOptions
 
 FPS = 60
 CHUNK = 8
@@ -366,8 +367,8 @@ def test_the_session_locks_what_it_emits_and_keeps_its_own_motion():
 
     audio = click_track(120, 4.0, 44100)[0]
     for b in (tiny_bundle(), rig_bundle()):
-        locked = generate(b, audio, 44100, seed=2)
-        raw = generate(b, audio, 44100, seed=2, foot_lock=False)
+        locked = generate(b, audio, 44100, options=GenerationOptions(seed=2))
+        raw = generate(b, audio, 44100, options=GenerationOptions(seed=2, foot_lock=False))
         np.testing.assert_array_equal(locked.codes_up, raw.codes_up)
         np.testing.assert_array_equal(locked.codes_down, raw.codes_down)
         legs = [1, 2, 4, 5, 7, 8, 10, 11]

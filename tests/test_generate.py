@@ -10,6 +10,7 @@ from midget.audio.signals import click_track
 from midget.bundle import load_bundle, save_bundle
 from midget.errors import MidgetError
 from midget.generate import DanceSession, chunks_to_motion, generate
+from midget.options import GenerationOptions
 from conftest import tiny_bundle
 
 
@@ -24,8 +25,8 @@ def song():
     return audio, 44100
 
 
-def stream(bundle, audio, sr, blocks, **kw):
-    s = DanceSession(bundle, **kw)
+def stream(bundle, audio, sr, blocks, options=None):
+    s = DanceSession(bundle, options)
     chunks, i = [], 0
     for n in blocks:
         chunks += s.push(audio[i:i + n], sr)
@@ -41,10 +42,10 @@ def test_compiled_session_dances_the_eager_dance(song):
     (filling ring, full ring), the decoder two (the first chunk alone, then the beat-guided
     draws, 4 a dancer); the same codes and joints as eager."""
     audio, sr = song
-    eager = generate(tiny_bundle(), audio, sr=sr, seed=2, dancers=2)
+    eager = generate(tiny_bundle(), audio, options=GenerationOptions(seed=2, dancers=2), sr=sr)
     torch._dynamo.reset()
     torch._dynamo.utils.counters.clear()
-    compiled = generate(tiny_bundle().compile_step(), audio, sr=sr, seed=2, dancers=2)
+    compiled = generate(tiny_bundle().compile_step(), audio, options=GenerationOptions(seed=2, dancers=2), sr=sr)
     assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == 4
     np.testing.assert_array_equal(compiled.codes_up, eager.codes_up)
     np.testing.assert_array_equal(compiled.codes_down, eager.codes_down)
@@ -54,10 +55,10 @@ def test_compiled_session_dances_the_eager_dance(song):
 @pytest.mark.parametrize("guide", [0, 8])
 def test_streaming_in_random_blocks_equals_offline_bit_for_bit(bundle, song, guide):
     audio, sr = song
-    offline = generate(bundle, audio, sr, seed=3, temperature=1.0, beat_guide=guide)
+    offline = generate(bundle, audio, sr, options=GenerationOptions(seed=3, temperature=1.0, beat_guide=guide))
     rng = np.random.default_rng(0)
     blocks = rng.integers(1, 9000, size=60)
-    chunks = stream(bundle, audio, sr, blocks, seed=3, beat_guide=guide)
+    chunks = stream(bundle, audio, sr, blocks, GenerationOptions(seed=3, beat_guide=guide))
     m = chunks_to_motion(chunks, frames=offline.frames)
     np.testing.assert_array_equal(m.joints, offline.joints)
     np.testing.assert_array_equal(m.codes_up, offline.codes_up)
@@ -91,12 +92,12 @@ def test_lookahead_one_waits_for_its_own_chunk(song):
 
 def test_seeds_and_dancers(bundle, song):
     audio, sr = song
-    a = generate(bundle, audio, sr, seed=1)
-    b = generate(bundle, audio, sr, seed=2)
+    a = generate(bundle, audio, sr, options=GenerationOptions(seed=1))
+    b = generate(bundle, audio, sr, options=GenerationOptions(seed=2))
     assert not np.array_equal(a.codes_up, b.codes_up)
-    two = generate(bundle, audio, sr, seed=1, dancers=2)
+    two = generate(bundle, audio, sr, options=GenerationOptions(seed=1, dancers=2))
     assert two.joints.shape == (2, 240, 24, 3)
-    greedy = generate(bundle, audio, sr, temperature=0.0, dancers=2)
+    greedy = generate(bundle, audio, sr, options=GenerationOptions(temperature=0.0, dancers=2))
     np.testing.assert_array_equal(greedy.codes_up[0], greedy.codes_up[1])
 
 
@@ -151,12 +152,12 @@ def test_a_bundle_can_say_how_it_dances_by_default(tmp_path):
     """info["beat_guide"] (midget.bundle.update_info) is the guidance a session uses unless
     given one; the weights' checksum still holds after the edit."""
     from midget.bundle import update_info
-    from midget.config import BEAT_GUIDE
+    from midget.options import BEAT_GUIDE
 
     d = save_bundle(tiny_bundle(), tmp_path / "b")
     assert DanceSession(load_bundle(d)).beat_guide == BEAT_GUIDE
     assert update_info(d, beat_guide=0)["beat_guide"] == 0
     b = load_bundle(d)                                   # verifies the sha256 again
-    assert DanceSession(b).beat_guide == 0 and DanceSession(b, beat_guide=3).beat_guide == 3
+    assert DanceSession(b).beat_guide == 0 and DanceSession(b, GenerationOptions(beat_guide=3)).beat_guide == 3
     with pytest.raises(MidgetError, match="cannot read the bundle's config"):
         update_info(tmp_path / "nothing", beat_guide=0)

@@ -238,7 +238,7 @@ def test_bad_config_and_inputs_are_one_line_errors():
 
 
 def test_bench_prints_the_weights_a_step_streams_and_their_memory_floor(capsys):
-    from midget.models.bench import bench_gpt
+    from midget.bench import bench_gpt
     [row] = bench_gpt(presets=("tiny",), steps=4, recompute_steps=2, threads=1)
     cfg = preset("tiny")
     C, K = cfg.gpt.n_embd, cfg.vqvae.n_codes

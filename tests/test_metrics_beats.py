@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy.signal import argrelextrema
 
-from midget.metrics.beats import (beat_align_by_shift, beat_align_score, beat_consistency, beat_frames,
-                                  beat_frames_from_flags, clip_to_motion, load_beats_json,
-                                  local_minima, motion_beats, smoothed_speed)
+from midget.beats import (beat_align_by_shift, beat_align_score, beat_consistency, beat_frames,
+                          beat_frames_from_flags, clip_to_motion, load_beats_json,
+                          local_minima, motion_beats, smoothed_speed)
 from midget.skeleton import rest_pose
 
 PERIOD = 30                      # 120 BPM at 60 fps

@@ -11,7 +11,7 @@ from app.cli import main
 from midget.data.aistpp import read_pickle_arrays
 from midget.errors import MidgetError
 from midget.metrics import prepare_joints
-from midget.metrics.beats import beat_align_score, beat_consistency, clip_to_motion, motion_beats
+from midget.beats import beat_align_score, beat_consistency, clip_to_motion, motion_beats
 from midget.metrics.physical import bone_length_cv, physical_scores
 from midget.metrics.sources import load_motion_dir, match_name
 from midget.skeleton import smpl_to_joints

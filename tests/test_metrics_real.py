@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from midget.metrics import evaluate, motion_features
-from midget.metrics.beats import motion_beats
+from midget.beats import motion_beats
 from midget.metrics.kinetic import kinetic_features
 from midget.metrics.sources import load_motion_dir
 

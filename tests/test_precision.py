@@ -10,6 +10,7 @@ from midget.data.synthetic import render_song
 from midget.errors import MidgetError
 from midget.generate import generate
 from midget.precision import code_agreement
+from midget.options import GenerationOptions
 from tests.conftest import tiny_bundle
 
 
@@ -36,7 +37,7 @@ def test_bf16_runs_and_reports_its_agreement(song):
     assert 0.0 <= r["agree_up"] <= 1.0 and 0.0 <= r["agree_down"] <= 1.0
     # random weights give near-flat logits, the hardest case; most decisions still hold
     assert r["agree_up"] > 0.5 and r["agree_down"] > 0.5
-    m = generate(low, audio, sr, temperature=0.0)
+    m = generate(low, audio, sr, options=GenerationOptions(temperature=0.0))
     assert np.isfinite(m.joints).all() and m.joints.dtype == np.float32
 
 

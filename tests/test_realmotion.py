@@ -24,7 +24,7 @@ from midget.data.synth import music
 from midget.data.synthetic import generate_corpus
 from midget.data.windows import load_split
 from midget.errors import MidgetError
-from midget.metrics.beats import load_beats_json
+from midget.beats import load_beats_json
 from midget.train.loop import resolve_data
 
 FPS = 60

@@ -30,6 +30,7 @@ from midget.bundle import save_bundle
 from midget.data.bvh import from_smpl, joints_to_bvh, read_bvh, smpl_joints
 from midget.errors import MidgetError
 from midget.generate import generate
+from midget.options import GenerationOptions
 
 SR = 48000
 
@@ -68,7 +69,7 @@ def write_song(path, seconds: float) -> np.ndarray:
 
 
 def record_virtual(bundle, audio, directory, dancers=1, seed=0, block=512) -> Recorder:
-    eng = Engine(bundle, ArraySource(audio, SR, blocksize=block), dancers=dancers, seed=seed)
+    eng = Engine(bundle, ArraySource(audio, SR, blocksize=block), GenerationOptions(dancers=dancers, seed=seed))
     rec = Recorder(directory, eng, realtime=False, say=lambda _: None).start()
     eng.run_virtual()
     rec.stop()
@@ -125,7 +126,7 @@ def test_frames_on_grid_holds_over_gaps_and_before_the_first_chunk():
 def test_recorded_session_equals_offline_generation(bundle, tmp_path):
     audio = song(2.5)
     rec = record_virtual(bundle, audio, tmp_path / "s", dancers=2, seed=3)
-    offline = generate(bundle, audio, SR, seed=3, dancers=2)
+    offline = generate(bundle, audio, SR, options=GenerationOptions(seed=3, dancers=2))
     with np.load(tmp_path / "s" / NPZ) as z:
         assert np.array_equal(z["joints"], offline.joints)               # (2, T, 24, 3)
         assert np.array_equal(z["codes_up"], offline.codes_up)
@@ -153,7 +154,7 @@ def test_a_rigged_session_records_the_models_rotations(rig, tmp_path):
     and each dancer's BVH is written from them (not IK): read back, it is the recorded pose."""
     audio = song(2.0)
     record_virtual(rig, audio, tmp_path / "s", dancers=2, seed=3)
-    offline = generate(rig, audio, SR, seed=3, dancers=2)
+    offline = generate(rig, audio, SR, options=GenerationOptions(seed=3, dancers=2))
     with np.load(tmp_path / "s" / NPZ) as z:
         joints, rot = z["joints"], z["rotations"]                         # (2, T, 24, 3), (2, T, 24, 3, 3)
     assert np.array_equal(joints, offline.joints) and np.array_equal(rot, offline.rotations)
@@ -189,7 +190,7 @@ def test_recovery_of_a_rigged_session_keeps_its_rotations(rig, tmp_path):
 
 def test_recording_started_mid_stream_is_aligned_to_its_audio(bundle, tmp_path):
     audio = song(3.0)
-    eng = Engine(bundle, ArraySource(audio, SR, blocksize=512), seed=1)
+    eng = Engine(bundle, ArraySource(audio, SR, blocksize=512), GenerationOptions(seed=1))
     for _ in range(50):                                   # 50 blocks = 25600 samples = 32 frames
         eng.source.read_virtual()
         eng.process(eng.source.ring.read()[1])
@@ -197,7 +198,7 @@ def test_recording_started_mid_stream_is_aligned_to_its_audio(bundle, tmp_path):
     eng.run_virtual()
     rec.stop()
     assert rec.wait(30)
-    offline = generate(bundle, audio, SR, seed=1).joints
+    offline = generate(bundle, audio, SR, options=GenerationOptions(seed=1)).joints
     with np.load(tmp_path / "s" / NPZ) as z:
         got, first = z["joints"], int(z["chunk_index"][0])
     skip = first * 8 - 32                                 # frames held until the first new chunk
@@ -256,7 +257,7 @@ def test_sigkill_midway_loses_at_most_a_second(bundle, bundle_dir, tmp_path):
     print(f"SIGKILL after {heard:.2f} s of audio: recovered {kept:.2f} s")
     assert heard - 1.0 <= kept <= heard + 0.1 and kept < 5.0
     assert np.array_equal(y, audio[:len(y)])
-    offline = generate(bundle, audio, SR, seed=2).joints
+    offline = generate(bundle, audio, SR, options=GenerationOptions(seed=2)).joints
     with np.load(d / NPZ) as z:
         got, chunks = z["joints"], z["chunk_index"]
     assert np.array_equal(chunks, np.arange(len(chunks)))  # nothing skipped to keep up
@@ -280,7 +281,7 @@ def test_full_disk_stops_the_recording_not_the_engine(bundle, bundle_dir, tmp_pa
                          cwd=ROOT, env=ONE_THREAD, capture_output=True, text=True,
                          preexec_fn=_limit_file_size(limit),
                          timeout=120)
-    offline = generate(bundle, audio, SR, seed=0)
+    offline = generate(bundle, audio, SR, options=GenerationOptions(seed=0))
     assert res.returncode == 1, res.stderr
     assert "recording stopped: File too large" in res.stderr and f"midget recover {d}" in res.stderr
     assert f"generated {offline.codes_up.shape[0]} chunks" in res.stdout   # the show went on
@@ -314,5 +315,5 @@ def test_live_record_key_and_an_unwritable_directory(bundle, bundle_dir, tmp_pat
     assert rec.wait(30) and not rec.error
     (session,) = (tmp_path / "sessions").iterdir()
     with np.load(session / NPZ) as z:
-        np.testing.assert_array_equal(z["joints"], generate(bundle, audio, SR, seed=0).joints)
+        np.testing.assert_array_equal(z["joints"], generate(bundle, audio, SR, options=GenerationOptions(seed=0)).joints)
     assert "recording saved" in app.hud().message

@@ -31,6 +31,7 @@ from midget.audio.signals import click_track
 from midget.bundle import save_bundle
 from midget.errors import MidgetError
 from midget.generate import generate
+from midget.options import GenerationOptions
 
 SR = 8000            # a low rate keeps the frontend cheap; every path is rate-independent
 BLOCK = 400          # 50 ms: 0.5 s of backoff is exactly 10 blocks
@@ -288,12 +289,12 @@ def test_an_exception_in_generation_starts_a_new_dance_on_the_same_clock(bundle)
     music, so every later chunk landed a chunk early on the timeline."""
     audio = song(3.0)
     gpt = Faulty(bundle.gpt, "step", {6}, boom)
-    eng = Engine(with_part(bundle, "gpt", gpt), ArraySource(audio, SR, blocksize=BLOCK), seed=4)
+    eng = Engine(with_part(bundle, "gpt", gpt), ArraySource(audio, SR, blocksize=BLOCK), GenerationOptions(seed=4))
     eng.run_virtual()
     s = eng.stats
     assert s.errors == 1 and s.last_error == "RuntimeError: injected fault" and eng.session.seed == 5
     assert eng.timeline.end == clean_end(bundle, len(audio))
-    offline = generate(bundle, audio, SR, seed=4).joints
+    offline = generate(bundle, audio, SR, options=GenerationOptions(seed=4)).joints
     got = eng.timeline.window(0, eng.timeline.end)[0]
     np.testing.assert_array_equal(got[:8 * 6], offline[:8 * 6])        # chunks 0..5, before the fault
     assert np.isfinite(got).all()
@@ -322,7 +323,7 @@ def test_the_worker_thread_survives_a_fault(bundle):
 def test_non_finite_model_output_is_never_shown(part, name, fault, bundle, tmp_path):
     audio = song(3.0)
     faulty = with_part(bundle, part, Faulty(getattr(bundle, part), name, {5}, fault))
-    eng = Engine(faulty, ArraySource(audio, SR, blocksize=BLOCK), seed=2)
+    eng = Engine(faulty, ArraySource(audio, SR, blocksize=BLOCK), GenerationOptions(seed=2))
     rec = Recorder(tmp_path / "s", eng, realtime=False, say=lambda _: None).start()
     shown = []
     while not eng.source.finished:
@@ -344,7 +345,7 @@ def test_non_finite_model_output_is_never_shown(part, name, fault, bundle, tmp_p
     # regression: the block whose step failed never reached the recorder, so the recorded
     # audio came out short of the dance
     np.testing.assert_array_equal(sf.read(tmp_path / "s" / AUDIO, dtype="float32")[0], audio)
-    offline = generate(bundle, audio, SR, seed=2).joints
+    offline = generate(bundle, audio, SR, options=GenerationOptions(seed=2)).joints
     first_bad = 8 * (5 if part == "gpt" else 4)       # decode_step 1 is the seed chunk 0
     np.testing.assert_array_equal(got[:first_bad], offline[:first_bad])
 
@@ -391,7 +392,7 @@ def small_disk(tmp_path):
 def test_disk_full_stops_the_recording_cleanly_and_the_show_goes_on(realtime, bundle, small_disk):
     disk, grow = small_disk
     audio = song(8.0, 16000)                           # 512 kB of float32 audio: does not fit
-    eng = Engine(bundle, ArraySource(audio, 16000, blocksize=512), seed=1)
+    eng = Engine(bundle, ArraySource(audio, 16000, blocksize=512), GenerationOptions(seed=1))
     said = []
     rec = Recorder(disk / "s", eng, realtime=realtime, say=said.append).start()
     eng.run_virtual()                                   # the show: to the end of the song
@@ -399,7 +400,7 @@ def test_disk_full_stops_the_recording_cleanly_and_the_show_goes_on(realtime, bu
     assert rec.wait(30)
     assert "No space left on device" in rec.error and f"midget recover {disk / 's'}" in rec.error
     assert said == [rec.error] and not rec.active
-    offline = generate(bundle, audio, 16000, seed=1)
+    offline = generate(bundle, audio, 16000, options=GenerationOptions(seed=1))
     np.testing.assert_array_equal(eng.timeline.window(0, offline.frames)[0], offline.joints)
     grow()                                              # space again: what was written is recoverable
     res = build_outputs(disk / "s")
@@ -458,7 +459,7 @@ def test_a_signal_finalises_the_recording(sig, bundle, tmp_path):
     with np.load(d / NPZ) as z:
         joints = z["joints"]
     assert 1.0 < manifest["result"]["audio_seconds"] < 19.0
-    offline = generate(bundle, tmp_path / "song.wav", seed=0).joints
+    offline = generate(bundle, tmp_path / "song.wav", options=GenerationOptions(seed=0)).joints
     np.testing.assert_array_equal(joints, offline[:len(joints)])
 
 

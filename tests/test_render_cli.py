@@ -24,6 +24,7 @@ from midget.audio.signals import click_track
 from midget.bundle import save_bundle
 from midget.data.bvh import joints_to_bvh, read_bvh, smpl_joints
 from midget.generate import generate
+from midget.options import GenerationOptions
 
 SR = 44100
 SECONDS = 5.0
@@ -61,7 +62,7 @@ def test_render_five_second_song(setup, capsys):
     assert info["duration"] == pytest.approx(SECONDS, abs=0.05)
     assert (info["width"], info["height"]) == (320, 240) and info["video_codec"] == "h264"
     assert info["has_audio"] and info["audio_codec"] == "aac"
-    offline = generate(bundle, audio, SR, seed=4)
+    offline = generate(bundle, audio, SR, options=GenerationOptions(seed=4))
     with np.load(d / "out.npz") as z:
         assert np.array_equal(z["joints"], offline.joints) and float(z["fps"]) == 60.0
         assert np.array_equal(z["codes_up"], offline.codes_up)

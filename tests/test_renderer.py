@@ -14,8 +14,10 @@ import numpy as np
 import pytest
 
 from app.hud import HUD_LINES, HudState, REC_COLOR, beat_flash, font_size, line_height, status_line, text_image
-from app.renderer import (BONES, CAMERA_PRESETS, LIGHT_DIR, Camera, FloorTracker, FramePacer, Renderer,
-                          Style, Window, WindowProcess, bench_render, dancer_offsets, parse_color)
+from app.render_bench import bench_render
+from app.renderer import (BONES, CAMERA_PRESETS, LIGHT_DIR, Camera, FloorTracker, Palette, Renderer,
+                          dancer_offsets, parse_color)
+from app.window import FramePacer, Window, WindowProcess
 from midget.errors import MidgetError
 from midget.skeleton import rest_pose, zup_to_yup
 
@@ -201,14 +203,14 @@ def test_frame_pacer_sleeps_to_each_deadline_and_restarts_after_a_late_frame():
 
 @pytest.fixture
 def renderer():
-    with Renderer.headless(W, H, style=Style(floor_y=0.0, background=KEY_GREEN)) as r:
+    with Renderer.headless(W, H, palette=Palette(floor_y=0.0, background=KEY_GREEN)) as r:
         yield r
 
 
 @pytest.mark.gl
 def test_known_pose_joints_dancer_colour_background_and_floor(renderer):
     r = renderer
-    r.style = Style(floor_y=0.0, background=KEY_GREEN)
+    r.palette = Palette(floor_y=0.0, background=KEY_GREEN)
     r.camera = Camera()
     placed = r.draw([t_pose()], colors=[RED])
     img = r.read_rgb()
@@ -221,7 +223,7 @@ def test_known_pose_joints_dancer_colour_background_and_floor(renderer):
 
     rows, cols, xz, on_plane = floor_hits(r.camera, W, H, step=3)
     px = np.c_[cols + 0.5, rows + 0.5]
-    st = r.style
+    st = r.palette
     center = np.array([r.camera.target[0], r.camera.target[2]])
     on_floor = on_plane & (np.abs(xz - center) < st.floor_half).all(1)
     clear = ~near_dancers(r.camera, placed, px, W, H, margin_px=25)
@@ -265,7 +267,7 @@ def test_bones_and_joints_show_their_lit_front(renderer):
     mesh drawn inside out would show its far side instead, about half as bright.
     """
     r = renderer
-    r.style = Style(floor_y=0.0, background=KEY_GREEN)
+    r.palette = Palette(floor_y=0.0, background=KEY_GREEN)
     yaw = np.degrees(np.arctan2(LIGHT_DIR[0], LIGHT_DIR[2]))
     pitch = np.degrees(np.arcsin(LIGHT_DIR[1]))
     r.camera = Camera(yaw=yaw, pitch=pitch)
@@ -287,7 +289,7 @@ def test_bones_and_joints_show_their_lit_front(renderer):
 @pytest.mark.gl
 def test_two_dancers_side_by_side(renderer, data_dir):
     r = renderer
-    r.style = Style(floor_y=0.0, background=KEY_GREEN)
+    r.palette = Palette(floor_y=0.0, background=KEY_GREEN)
     r.camera = Camera()
     r.camera.frame_row(2, 2.0, W / H)
     poses = [t_pose(), aist_pose(data_dir)]
@@ -302,7 +304,7 @@ def test_two_dancers_side_by_side(renderer, data_dir):
     assert (cos_sim(pixel_at(img, right), BLUE) > 0.95).all()
     # The default layout puts them `spacing` apart, centred.
     auto = r.place(poses)
-    assert np.allclose(auto[1][0, 0] - poses[1][0, 0] - (auto[0][0, 0] - poses[0][0, 0]), r.style.spacing)
+    assert np.allclose(auto[1][0, 0] - poses[1][0, 0] - (auto[0][0, 0] - poses[0][0, 0]), r.palette.spacing)
 
 
 @pytest.mark.gl
@@ -311,7 +313,7 @@ def test_shadow_darkens_the_floor_under_the_dancer_only(renderer):
     r.camera = Camera(pitch=35.0)
     images = []
     for shadow in (0.0, 0.7):
-        r.style = Style(floor_y=0.0, background=KEY_GREEN, shadow=shadow)
+        r.palette = Palette(floor_y=0.0, background=KEY_GREEN, shadow=shadow)
         placed = r.draw([t_pose()], colors=[RED])
         images.append(r.read_rgb().astype(int))
     plain, shaded = images
@@ -326,9 +328,24 @@ def test_shadow_darkens_the_floor_under_the_dancer_only(renderer):
 
 
 @pytest.mark.gl
+def test_a_dancer_above_the_shadows_reach_casts_none(renderer):
+    """A fixed floor 2.5 m under the pose: every joint is above the reach (2 m), nothing is
+    darkened, and the frame is the frame without shadows."""
+    r = renderer
+    r.camera = Camera(pitch=35.0)
+    images = []
+    for shadow in (0.0, 0.7):
+        r.palette = Palette(floor_y=-2.5 + float(t_pose()[:, 1].min()), background=KEY_GREEN, shadow=shadow)
+        r.draw([t_pose()], colors=[RED])
+        images.append(r.read_rgb().astype(int))
+    assert r._shadow_count == 0
+    np.testing.assert_array_equal(images[0], images[1])
+
+
+@pytest.mark.gl
 def test_hud_shows_recording_and_beat(renderer):
     r = renderer
-    r.style = Style(floor_y=0.0)
+    r.palette = Palette(floor_y=0.0)
     r.camera = Camera()
     size = font_size(H)
     margin = size // 2 + 4
@@ -352,7 +369,7 @@ def test_hud_shows_recording_and_beat(renderer):
 
 @pytest.mark.gl
 def test_resize_and_bad_poses():
-    with Renderer.headless(64, 48, style=Style(floor_y=0.0)) as r:
+    with Renderer.headless(64, 48, palette=Palette(floor_y=0.0)) as r:
         r.draw([t_pose()])
         assert r.read_rgb().shape == (48, 64, 3)
         r.resize(80, 40)
@@ -370,7 +387,7 @@ def test_resize_and_bad_poses():
 def test_multisampled_frame_matches_except_at_edges():
     images = []
     for samples in (0, 4):
-        with Renderer.headless(W, H, style=Style(floor_y=0.0, background=KEY_GREEN), samples=samples) as r:
+        with Renderer.headless(W, H, palette=Palette(floor_y=0.0, background=KEY_GREEN), samples=samples) as r:
             placed = r.draw([t_pose()], colors=[RED])
             images.append(r.read_rgb().astype(int))
     single, multi = images
@@ -382,7 +399,7 @@ def test_multisampled_frame_matches_except_at_edges():
 
 @pytest.mark.gl
 def test_floor_follows_the_feet_when_not_fixed():
-    with Renderer.headless(32, 32) as r:  # Style().floor_y is None: the floor tracks the feet
+    with Renderer.headless(32, 32) as r:  # Palette().floor_y is None: the floor tracks the feet
         lifted = t_pose() + [0.0, 0.8, 0.0]
         assert np.isclose(r.place([lifted])[0][:, 1].min(), 0.0)
         # One frame 0.2 m higher: the floor rises by 0.5% of the gap, the dancer leaves it.
@@ -426,7 +443,7 @@ def test_glfw_window_under_xvfb(xvfb_display, monkeypatch):
     monkeypatch.setenv("DISPLAY", xvfb_display)
     actions: list[str] = []
     with Window(320, 240, on_key=actions.append, samples=0,
-                style=Style(floor_y=0.0, background=KEY_GREEN)) as win:
+                palette=Palette(floor_y=0.0, background=KEY_GREEN)) as win:
         r = win.renderer
         assert (r.width, r.height) == (320, 240)
         for _ in range(3):

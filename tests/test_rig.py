@@ -19,6 +19,7 @@ from midget.data import windows as W
 from midget.errors import MidgetError
 from midget.generate import DanceSession, generate
 from midget.models.vqvae import ROT_DOWN_DIM, ROT_UP_DIM, MotionVQVAE
+from midget.options import GenerationOptions
 
 BONES = [(j, p) for j, p in enumerate(sk.PARENTS) if p >= 0]
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -307,10 +308,10 @@ def test_rotations_bundle_saves_loads_strict_and_generates_a_rigid_dance(tmp_pat
     loaded = load_bundle(tmp_path / "b")
     assert loaded.cfg == bundle.cfg and loaded.cfg.vqvae.pose == "rotations"
     audio, sr = click_track(120, 3.0, 44100)[0], 44100
-    motion = generate(loaded, audio, sr, beat_guide=guide)
-    np.testing.assert_array_equal(motion.joints, generate(bundle, audio, sr, beat_guide=guide).joints)
+    motion = generate(loaded, audio, sr, options=GenerationOptions(beat_guide=guide))
+    np.testing.assert_array_equal(motion.joints, generate(bundle, audio, sr, options=GenerationOptions(beat_guide=guide)).joints)
     assert_smpl_bones(torch.as_tensor(motion.joints))
-    session = DanceSession(loaded, dancers=2, beat_guide=guide)
+    session = DanceSession(loaded, GenerationOptions(dancers=2, beat_guide=guide))
     chunks = session.push(audio, sr) + session.flush()
     for c in chunks:
         assert c.rotations.shape == (2, 8, 24, 3, 3)
@@ -323,7 +324,7 @@ def test_joints_bundle_chunks_have_no_rotations():
     from conftest import tiny_bundle
 
     audio, sr = click_track(120, 1.0, 44100)[0], 44100
-    session = DanceSession(tiny_bundle(), beat_guide=0)
+    session = DanceSession(tiny_bundle(), GenerationOptions(beat_guide=0))
     chunks = session.push(audio, sr)
     assert chunks and all(c.rotations is None for c in chunks)
 
@@ -335,7 +336,7 @@ def test_exports_write_the_models_own_rotations(tmp_path):
     from midget.export import load_motion, save_motion
 
     audio, sr = click_track(120, 2.0, 44100)[0], 44100
-    motion = generate(rig_bundle(), audio, sr, dancers=2, beat_guide=0)
+    motion = generate(rig_bundle(), audio, sr, options=GenerationOptions(dancers=2, beat_guide=0))
     assert motion.rotations.shape == motion.joints.shape[:-1] + (3, 3)            # (2, T, 24, 3, 3)
     one = motion.dancer(1)
     assert one.rotations.shape == (one.frames, 24, 3, 3) and np.array_equal(one.joints, motion.joints[1])

@@ -8,8 +8,9 @@ import pytest
 from conftest import tiny_bundle
 from midget import skeleton as sk
 from midget.errors import MidgetError
-from midget.footlock import axis_angle_matrix
+from midget.skeleton import axis_angle_to_matrix_np
 from midget.smoothing import PoseSmoother, _log
+from midget.options import GenerationOptions
 
 
 def _pose(frames: int, angle=0.0, root=(0.0, 0.9, 0.0)):
@@ -28,7 +29,7 @@ def test_log_inverts_the_rotation():
     w = rng.normal(size=(200, 3))
     w *= (rng.uniform(0, 3.0, 200) / np.linalg.norm(w, axis=-1))[:, None]   # angles 0..3 rad
     w[:3] = [[0, 0, 0], [1e-9, 0, 0], [0, 2e-7, 0]]
-    m = axis_angle_matrix(w)
+    m = axis_angle_to_matrix_np(w)
     assert np.allclose(m @ np.swapaxes(m, -1, -2), np.eye(3), atol=1e-12)
     assert np.allclose(_log(m), w, atol=1e-9)
     ref = sk.axis_angle_to_matrix(sk._t(w)).numpy()
@@ -105,8 +106,8 @@ def test_session_smooths_what_it_shows_and_keeps_its_codes():
     b = tiny_bundle()
     sr = 30720
     audio, _ = click_track(120, 4.0, sr)
-    raw = generate(b, audio, sr, seed=0, foot_lock=False, smooth=0.0)
-    smooth = generate(b, audio, sr, seed=0, foot_lock=False, smooth=0.5)
+    raw = generate(b, audio, sr, options=GenerationOptions(seed=0, foot_lock=False, smooth=0.0))
+    smooth = generate(b, audio, sr, options=GenerationOptions(seed=0, foot_lock=False, smooth=0.5))
     assert np.array_equal(raw.codes_up, smooth.codes_up) and np.array_equal(raw.codes_down, smooth.codes_down)
     assert not np.array_equal(raw.joints, smooth.joints)
     manual = PoseSmoother(1, 0.5)(raw.joints[None], None if raw.rotations is None else raw.rotations[None])[0][0]
@@ -132,7 +133,7 @@ def test_generate_and_render_commands_take_smooth(tmp_path, capsys):
     assert main(["generate", str(tmp_path / "song.wav"), "-o", str(out), "--bundle", str(tmp_path / "bundle"),
                  "--smooth", "0.6"]) == 0
     with np.load(out) as z:
-        np.testing.assert_allclose(z["joints"], generate(b, audio, sr, smooth=0.6).joints, atol=1e-6)
+        np.testing.assert_allclose(z["joints"], generate(b, audio, sr, options=GenerationOptions(smooth=0.6)).joints, atol=1e-6)
     capsys.readouterr()
     for bad in ("1", "-0.1"):
         assert main(["render", str(tmp_path / "song.wav"), "-o", str(tmp_path / "v.mp4"), "--bundle",

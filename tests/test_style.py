@@ -12,9 +12,11 @@ from conftest import dwm_song, tiny_bundle
 from midget import style as S
 from midget.audio.signals import click_track
 from midget.config import FeatureConfig, GPTConfig, ModelConfig, preset
+from midget.data import genres as G
 from midget.errors import MidgetError
 from midget.generate import DanceSession, chunks_to_motion, generate
 from midget.models.gpt import CrossCondGPT, count_parameters
+from midget.options import GenerationOptions
 
 STYLES = ("house", "waltz", "hiphop")
 
@@ -22,31 +24,31 @@ STYLES = ("house", "waltz", "hiphop")
 # ----------------------------------------------------------------------------- names
 
 def test_style_of_reads_every_corpus_genre_code():
-    assert S.style_of("gHS_sBM_cAll_d08_mHS0000_ch01") == "house"
-    assert S.style_of("gWZ_sBM_cAll_d03_mWZ0006_ch02") == "waltz"
-    assert S.style_of("gDC_sFM_cAll_d00_mDC04_ch04") == "cha-cha"          # Dance with Melody
-    assert S.style_of("gDT_sFM_cAll_d00_mDT05p1_ch05") == "tango"
-    assert S.style_of("gDW_sFM_cAll_d00_mDW05_ch05") == "waltz"
-    assert S.style_of("gBR_sBM_cAll_d04_mBR0_ch01") == "breaking"          # AIST++
-    assert S.style_of("gMH_sFM_cAll_d22_mMH3_ch04") == "middle-hip-hop"
-    assert S.style_of("gSA_sFM_cAll_d60_mSA01_ch01") == "salsa"            # CMU salsa import
-    assert S.style_of("gM1DR_sFM_cAll_d00_mM1DR02_ch02") == "rumba"        # a mix's source tag
-    assert S.corpus_styles(["gHS_sBM_cAll_d08_mHS0000_ch01", "gDW_sFM_cAll_d00_mDW05_ch05",
+    assert G.style_of("gHS_sBM_cAll_d08_mHS0000_ch01") == "house"
+    assert G.style_of("gWZ_sBM_cAll_d03_mWZ0006_ch02") == "waltz"
+    assert G.style_of("gDC_sFM_cAll_d00_mDC04_ch04") == "cha-cha"          # Dance with Melody
+    assert G.style_of("gDT_sFM_cAll_d00_mDT05p1_ch05") == "tango"
+    assert G.style_of("gDW_sFM_cAll_d00_mDW05_ch05") == "waltz"
+    assert G.style_of("gBR_sBM_cAll_d04_mBR0_ch01") == "breaking"          # AIST++
+    assert G.style_of("gMH_sFM_cAll_d22_mMH3_ch04") == "middle-hip-hop"
+    assert G.style_of("gSA_sFM_cAll_d60_mSA01_ch01") == "salsa"            # CMU salsa import
+    assert G.style_of("gM1DR_sFM_cAll_d00_mM1DR02_ch02") == "rumba"        # a mix's source tag
+    assert G.corpus_styles(["gHS_sBM_cAll_d08_mHS0000_ch01", "gDW_sFM_cAll_d00_mDW05_ch05",
                             "gHS_sBM_cAll_d02_mHS0000_ch02"]) == ("house", "waltz")
 
 
 def test_the_table_follows_the_corpora_it_names():
     from midget.data import dwm
     from midget.data.synth.music import STYLE_SPECS
-    table = S.genre_styles()
+    table = G.genre_styles()
     assert {table[s.code] for s in STYLE_SPECS.values()} == set(STYLE_SPECS)
     assert [table[dwm.GENRES[k]] for k in "CRTW"] == ["cha-cha", "rumba", "tango", "waltz"]
-    assert S.style_of(dwm.sequence_name("R", 3)) == "rumba"
+    assert G.style_of(dwm.sequence_name("R", 3)) == "rumba"
 
 
 def test_unknown_genre_and_unknown_style_are_one_line_errors():
     with pytest.raises(MidgetError, match="genre code 'XX' names no style; known codes: BB, BR"):
-        S.style_of("gXX_sBM_cAll_d01_mXX0001_ch01")
+        G.style_of("gXX_sBM_cAll_d01_mXX0001_ch01")
     with pytest.raises(MidgetError, match=r"unknown style 'tango'; this bundle knows house, waltz, hiphop \(or auto\)"):
         S.check_style("tango", STYLES)
     with pytest.raises(MidgetError, match="--style waltz: this bundle has no styles"):
@@ -196,9 +198,9 @@ def song():
 
 def test_a_known_style_changes_the_dance_on_the_same_seed(styled, song):
     audio, sr = song
-    house = generate(styled, audio, sr, seed=1, style="house", temperature=0)
-    waltz = generate(styled, audio, sr, seed=1, style="waltz", temperature=0)
-    again = generate(styled, audio, sr, seed=1, style="house", temperature=0)
+    house = generate(styled, audio, sr, options=GenerationOptions(seed=1, style="house", temperature=0))
+    waltz = generate(styled, audio, sr, options=GenerationOptions(seed=1, style="waltz", temperature=0))
+    again = generate(styled, audio, sr, options=GenerationOptions(seed=1, style="house", temperature=0))
     np.testing.assert_array_equal(again.codes_up, house.codes_up)
     assert (house.codes_up != waltz.codes_up).mean() > 0.3
     assert not np.allclose(house.joints, waltz.joints)
@@ -206,10 +208,10 @@ def test_a_known_style_changes_the_dance_on_the_same_seed(styled, song):
 
 def test_unknown_styles_are_refused(styled, song):
     with pytest.raises(MidgetError, match=r"unknown style 'tango'; this bundle knows house, waltz, hiphop"):
-        DanceSession(styled, style="tango")
+        DanceSession(styled, GenerationOptions(style="tango"))
     with pytest.raises(MidgetError, match="this bundle has no styles"):
-        DanceSession(tiny_bundle(), style="house")
-    s = DanceSession(styled, style="house")
+        DanceSession(tiny_bundle(), GenerationOptions(style="house"))
+    s = DanceSession(styled, GenerationOptions(style="house"))
     with pytest.raises(MidgetError, match="unknown style 'salsa'"):
         s.set_style("salsa")
     assert s.style == "house"
@@ -218,16 +220,16 @@ def test_unknown_styles_are_refused(styled, song):
 def test_a_bundle_without_styles_dances_as_before_with_auto(song):
     audio, sr = song
     b = tiny_bundle()
-    plain = generate(b, audio, sr, seed=2)
-    auto = generate(b, audio, sr, seed=2, style="auto")
+    plain = generate(b, audio, sr, options=GenerationOptions(seed=2))
+    auto = generate(b, audio, sr, options=GenerationOptions(seed=2, style="auto"))
     np.testing.assert_array_equal(auto.joints, plain.joints)
-    assert DanceSession(b, style="auto").style is None
+    assert DanceSession(b, GenerationOptions(style="auto")).style is None
 
 
 def test_auto_follows_the_music_and_streams_bit_for_bit(styled, song):
     audio, sr = song
-    offline = generate(styled, audio, sr, seed=3, style="auto")
-    s = DanceSession(styled, seed=3)                       # None = auto on a styled bundle
+    offline = generate(styled, audio, sr, options=GenerationOptions(seed=3, style="auto"))
+    s = DanceSession(styled, GenerationOptions(seed=3))                       # None = auto on a styled bundle
     assert s.auto_style and s.style == "house"             # nothing heard yet: the first style
     chunks, i = [], 0
     for n in np.random.default_rng(0).integers(1, 9000, size=40):
@@ -241,8 +243,8 @@ def test_auto_follows_the_music_and_streams_bit_for_bit(styled, song):
 
 def test_set_style_changes_the_style_from_the_next_step(styled, song):
     audio, sr = song
-    ref = DanceSession(styled, seed=4, style="house", temperature=0)
-    switched = DanceSession(styled, seed=4, style="house", temperature=0)
+    ref = DanceSession(styled, GenerationOptions(seed=4, style="house", temperature=0))
+    switched = DanceSession(styled, GenerationOptions(seed=4, style="house", temperature=0))
     half = len(audio) // 2
     a, b = ref.push(audio[:half], sr), switched.push(audio[:half], sr)
     switched.set_style("hiphop")
@@ -276,13 +278,13 @@ def test_train_gpt_with_styles_end_to_end(tmp_path):
     root = next(cache.glob("synthetic-6x8s-seed0"))
     train = load_paired(root, "train", 136, 16, b.cfg.features, styles=b.cfg.gpt.styles)
     style = train.sample(4, torch.Generator().manual_seed(0), with_style=True)[4]
-    want = [b.cfg.gpt.styles.index(S.style_of(n)) for n in train.motion.names]
+    want = [b.cfg.gpt.styles.index(G.style_of(n)) for n in train.motion.names]
     assert style.tolist() == [want[0]] * 4 and len(set(want)) == 1     # one training song
     audio, sr = accented_clicks(120, 4, 3.0), 30720
-    dances = {s: generate(b, audio, sr, seed=0, style=s, temperature=0) for s in b.cfg.gpt.styles}
+    dances = {s: generate(b, audio, sr, options=GenerationOptions(seed=0, style=s, temperature=0)) for s in b.cfg.gpt.styles}
     assert all(m.joints.shape == (180, 24, 3) and np.isfinite(m.joints).all() for m in dances.values())
     with pytest.raises(MidgetError, match="unknown style 'waltz'; this bundle knows breakbeat, hiphop, house"):
-        generate(b, audio, sr, style="waltz")
+        generate(b, audio, sr, options=GenerationOptions(style="waltz"))
 
 
 # ----------------------------------------------------------------------------- CLI and live
@@ -305,7 +307,7 @@ def test_generate_command_takes_a_style_and_refuses_unknown_ones(styled, styled_
     assert main(["generate", str(tmp_path / "song.wav"), "-o", str(out), "--bundle", str(styled_dir),
                  "--style", "hiphop", "--seed", "5"]) == 0
     with np.load(out) as z:
-        np.testing.assert_array_equal(z["codes_up"], generate(styled, audio, sr, seed=5, style="hiphop").codes_up)
+        np.testing.assert_array_equal(z["codes_up"], generate(styled, audio, sr, options=GenerationOptions(seed=5, style="hiphop")).codes_up)
     capsys.readouterr()
     for bundle, style, msg in ((styled_dir, "tango", "unknown style 'tango'; this bundle knows house, waltz, hiphop"),
                                (styled_dir.parent / "plain", "house", "--style house: this bundle has no styles")):
@@ -327,12 +329,11 @@ def test_live_y_key_cycles_the_styles_and_the_recording_notes_them(styled_dir, s
     import soundfile as sf
 
     from app.live import LiveApp, LiveOptions
-    from app.renderer import KEY_ACTIONS
+    from app.window import KEY_ACTIONS
     assert KEY_ACTIONS["y"] == "next_style"
     audio, sr = song
     sf.write(tmp_path / "song.wav", audio, sr, subtype="FLOAT")
-    opts = LiveOptions(input=str(tmp_path / "song.wav"), bundle=str(styled_dir), playback=False,
-                       dance_style="waltz", record=str(tmp_path / "rec"))
+    opts = LiveOptions(dance=GenerationOptions(style="waltz"), input=str(tmp_path / "song.wav"), bundle=str(styled_dir), playback=False, record=str(tmp_path / "rec"))
     app = LiveApp(opts)
     assert app.hud().style == "waltz" and not app.hud().style_auto
     app.start_recording()
@@ -359,8 +360,7 @@ def test_live_y_key_cycles_the_styles_and_the_recording_notes_them(styled_dir, s
     # once chunk t - 1 is heard), and the first auto could name from 4 s (240 frames) of music
     assert [c["chunk"] for c in changes] == [0, 16, 23, 30]
     with pytest.raises(MidgetError, match="unknown style 'salsa'"):
-        LiveApp(LiveOptions(input=str(tmp_path / "song.wav"), bundle=str(styled_dir), playback=False,
-                            dance_style="salsa"))
+        LiveApp(LiveOptions(dance=GenerationOptions(style="salsa"), input=str(tmp_path / "song.wav"), bundle=str(styled_dir), playback=False))
     plain = LiveApp(LiveOptions(input=str(tmp_path / "song.wav"), bundle=str(styled_dir.parent / "plain"),
                                 playback=False))
     plain.on_key("next_style")
@@ -374,5 +374,5 @@ def test_the_shipped_model_has_no_styles_and_refuses_a_name():
     b = load_bundle("default", verify=False)
     assert b.cfg.gpt.styles == () and not hasattr(b.gpt, "style_emb")
     with pytest.raises(MidgetError, match="--style waltz: this bundle has no styles"):
-        DanceSession(b, style="waltz")
-    assert DanceSession(b, style="auto").style is None
+        DanceSession(b, GenerationOptions(style="waltz"))
+    assert DanceSession(b, GenerationOptions(style="auto")).style is None

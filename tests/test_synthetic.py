@@ -12,7 +12,7 @@ from midget.data.aistpp import AISTDataset, music_id
 from midget.data.synth import body, choreo, moves, music
 from midget.data.synthetic import STYLES, generate_corpus
 from midget.errors import MidgetError
-from midget.metrics.beats import beat_align_score, motion_beats
+from midget.beats import beat_align_score, motion_beats
 
 SECONDS = 12.0
 

@@ -10,6 +10,7 @@ from midget.config import CODE_FRAMES
 from midget.data import paired
 from midget.data import windows as W
 from midget.train import gpt as G
+from midget.options import GenerationOptions
 
 
 def test_beat_target_and_dance_beat_probability_known_answers():
@@ -147,7 +148,7 @@ def test_tiny_end_to_end_stage1_stage2_generate(tmp_path):
     from midget.data.synth.corpus import generate_corpus
     from midget.generate import generate
     from midget.metrics.baselines import random_code_dances
-    from midget.metrics.beats import beat_align_score, clip_to_motion, load_beats_json, motion_beats
+    from midget.beats import beat_align_score, clip_to_motion, load_beats_json, motion_beats
     from midget.train.vqvae import train_vqvae
 
     corpus = generate_corpus(tmp_path / "corpus", 40, 16.0, 0, progress=False)
@@ -167,10 +168,10 @@ def test_tiny_end_to_end_stage1_stage2_generate(tmp_path):
     for i, name in enumerate(ds.names("test") + ds.names("val")):
         seq = ds.load(name, require_music=True)
         audio, sr = load_audio(seq.music_path)
-        motion = generate(bundle, audio, sr, seed=i)
+        motion = generate(bundle, audio, sr, options=GenerationOptions(seed=i))
         assert motion.frames == math.ceil(len(audio) / sr * 60) and np.isfinite(motion.joints).all()
         beats = clip_to_motion(load_beats_json(seq.beats_path), motion.frames)
-        plain = generate(bundle, audio, sr, seed=i, beat_guide=0).joints
+        plain = generate(bundle, audio, sr, options=GenerationOptions(seed=i, beat_guide=0)).joints
         rnd = random_code_dances(bundle, {name: motion.frames})[name]
         for row, joints in (("guided", motion.joints), ("plain", plain), ("random", rnd),
                             ("real", seq.joints[:motion.frames])):

@@ -17,7 +17,8 @@ import pytest
 import soundfile as sf
 
 from app.hud import HudState
-from app.renderer import Camera, Style, demo_motion
+from app.render_bench import demo_motion
+from app.renderer import Camera, Palette
 from app.video import (camera_targets, ffmpeg_exe, follow_path, partial_path, probe_video,
                        render_video)
 from midget.errors import MidgetError
@@ -55,12 +56,12 @@ def decode_audio(path, sr: int = 44100) -> np.ndarray:
     return np.frombuffer(out, dtype="<i2").astype(np.float64) / 32768.0
 
 
-def pelvis_pixel(joints: np.ndarray, frame: int, size: tuple[int, int], style: Style) -> np.ndarray:
+def pelvis_pixel(joints: np.ndarray, frame: int, size: tuple[int, int], palette: Palette) -> np.ndarray:
     """Pixel (x, y) of the pelvis in `frame`, from the camera the export uses."""
     w, h = size
     cam = Camera()
-    cam.frame_row(1, style.spacing, w / h)
-    tx, tz = camera_targets(joints[None].astype(np.float64), 60.0, style.spacing)[frame]
+    cam.frame_row(1, palette.spacing, w / h)
+    tx, tz = camera_targets(joints[None].astype(np.float64), 60.0, palette.spacing)[frame]
     cam.target = (tx, 0.9, tz)
     return cam.project(joints[frame, 0], w, h)
 
@@ -93,12 +94,12 @@ def test_follow_path_has_no_lag_and_holds_the_ends():
 @pytest.mark.gl
 def test_small_video_with_song_round_trips(tmp_path):
     size, frames = (320, 240), 120
-    style = Style(floor_y=0.0, background=KEY_GREEN)
+    palette = Palette(floor_y=0.0, background=KEY_GREEN)
     joints = travelling_dance(frames, metres=1.5)
     song = tmp_path / "song.wav"
     write_tone(song, 3.0)  # longer than the video: must be trimmed to 2 s
     out = tmp_path / "dance.mp4"
-    res = render_video(joints, out, audio_path=song, size=size, colors=[RED], style=style,
+    res = render_video(joints, out, audio_path=song, size=size, colors=[RED], palette=palette,
                        progress=False, hud=HudState(bpm=120.0))
     assert out.is_file() and not partial_path(out).exists()
     assert res["frames"] == frames and res["duration"] == 2.0
@@ -118,7 +119,7 @@ def test_small_video_with_song_round_trips(tmp_path):
     # The camera follows: the pelvis stays near the middle although the dancer travels
     # 1.5 m, and the decoded frame shows the dancer's colour there.
     for frame in (10, frames - 10):
-        x, y = pelvis_pixel(joints, frame, size, style)
+        x, y = pelvis_pixel(joints, frame, size, palette)
         assert abs(x - size[0] / 2) < size[0] / 6
         img = decode_frame(out, frame, *size)
         patch = img[int(y) - 1:int(y) + 2, int(x) - 1:int(x) + 2].reshape(-1, 3)

@@ -9,6 +9,7 @@ from pythonosc.osc_server import BlockingOSCUDPServer
 from app import vmc
 from midget import skeleton as sk
 from midget.errors import MidgetError
+from midget.options import GenerationOptions
 
 
 def known_pose():
@@ -216,7 +217,7 @@ def test_a_rigged_session_is_one_pose_on_every_live_path(server, tmp_path):
 
     srv, got = server
     sr = 48000
-    eng = Engine(rig_bundle(), ArraySource(click_track(120, 2.0, sr)[0], sr, blocksize=512), seed=0)
+    eng = Engine(rig_bundle(), ArraySource(click_track(120, 2.0, sr)[0], sr, blocksize=512), GenerationOptions(seed=0))
     rec = Recorder(tmp_path / "s", eng, realtime=False, say=lambda _: None).start()
     eng.run_virtual()
     rec.stop()
@@ -266,7 +267,7 @@ def test_a_joints_model_still_goes_through_ik(server):
     from midget.audio.signals import click_track
 
     srv, got = server
-    eng = Engine(tiny_bundle(), ArraySource(click_track(120, 1.0, 48000)[0], 48000), seed=0)
+    eng = Engine(tiny_bundle(), ArraySource(click_track(120, 1.0, 48000)[0], 48000), GenerationOptions(seed=0))
     eng.run_virtual()
     joints, rot = eng.pose_rotations_now()
     assert joints.shape == (1, 24, 3) and rot is None

@@ -71,7 +71,7 @@ def test_installed_renderer_finds_and_uses_its_shaders(installed):
         "import json, shaders, app.renderer as r\n"
         "from midget.skeleton import rest_pose\n"
         "p = rest_pose(); p[:, 1] -= p[:, 1].min()\n"
-        "with r.Renderer.headless(96, 64, style=r.Style(floor_y=0.0)) as ren:\n"
+        "with r.Renderer.headless(96, 64, palette=r.Palette(floor_y=0.0)) as ren:\n"
         "    placed = ren.draw([p], colors=[(1.0, 0.0, 0.0)])\n"
         "    img = ren.read_rgb()\n"
         "    x, y = ren.camera.project(placed[0][6], 96, 64).astype(int)\n"

@@ -9,8 +9,7 @@ from __future__ import annotations
 
 import json
 
-from app.commands.generate import add_beat_guide_arg, check_beat_guide
-from midget.config import BEAT_GUIDE
+from app.commands.generate import add_dance_args, dance_options
 from midget.device import add_device_arg, cpu_times, steal_share
 from midget.errors import MidgetError
 
@@ -43,7 +42,7 @@ def _frontend(args) -> int:
 
 
 def _render(args) -> int:
-    from app.renderer import bench_render
+    from app.render_bench import bench_render  # here: moderngl and Mesa load only for this benchmark
 
     print("renderer: headless EGL, 1280x720, a demo dance with HUD")
     bench_render(seconds=min(args.seconds, 5.0))
@@ -51,10 +50,12 @@ def _render(args) -> int:
 
 
 def _gpt(args) -> int:
-    from midget.models.bench import bench_gpt
+    from midget.bench import bench_gpt
 
+    from midget.options import BEAT_GUIDE
+    guide = args.options.beat_guide
     bench_gpt(presets=args.presets, threads=args.threads, device=args.device, dancers=args.dancers,
-              guide=BEAT_GUIDE if args.beat_guide is None else args.beat_guide, precision=args.precision,
+              guide=BEAT_GUIDE if guide is None else guide, precision=args.options.precision,
               compiled=args.compile, pose=args.pose,
               beat_input=args.beat_input)
     return 0
@@ -119,21 +120,17 @@ def _live(args) -> int:
     from midget.device import describe
 
     bundle, what = _live_bundle(args)
-    if args.beat_guide is None:
-        from midget.bundle import default_beat_guide
-        args.beat_guide = default_beat_guide(bundle.info)
+    options = args.options.for_bundle(bundle.info)
     if args.compile:
         from midget.generate import warm_up
         for n in args.dancers:
-            warm_up(bundle.compile_step(), n, args.beat_guide)
+            warm_up(bundle.compile_step(), options.replace(dancers=n))
         what += ", steps compiled"
     print(f"live engine, no window: {_song(args)} fed in real time (256-sample blocks), "
           f"model {what} on {describe(args.device)}, lookahead {bundle.cfg.gpt.lookahead_codes}, "
-          f"{args.threads} thread(s), beat guide {args.beat_guide}, foot lock {'on' if args.foot_lock else 'off'}, "
-          f"smoothing {args.smooth:g}")
+          f"{args.threads} thread(s), {options.summary(', ')}")
     for n in args.dancers:
-        r = bench_live(bundle, args.seconds, beat_guide=args.beat_guide, path=args.input, dancers=n,
-                       foot_lock=args.foot_lock, smooth=args.smooth)
+        r = bench_live(bundle, args.seconds, options=options.replace(dancers=n), path=args.input)
         if args.json:
             print(json.dumps(r))
             continue
@@ -166,13 +163,12 @@ def _show(args) -> int:
     """`bench live --window`: the real show, window open, for each number of dancers."""
     from app.bench_live import bench_show, display, song_source
     from app.live import LiveOptions
-    from midget.bundle import available, default_beat_guide, read_info
+    from midget.bundle import available, read_info
 
     spec = args.bundle or ("default" if "default" in available() else None)
     if spec is None:
         raise MidgetError("bench live --window needs a model: give --bundle (no shipped default found)")
-    if args.beat_guide is None:
-        args.beat_guide = default_beat_guide(read_info(spec))
+    options = args.options.for_bundle(read_info(spec))
     where = "its own process" if args.window_process else "the show's process"
     where += (f", nice {args.window_nice}" if args.window_process else "") + (
         ", frames yield to steps" if args.yield_to_steps else ", frames drawn during steps")
@@ -180,10 +176,9 @@ def _show(args) -> int:
         print(f"the show, window open (display {name}, drawn in {where}, cap {args.fps:g} fps, "
               f"LP_NUM_THREADS {args.gl_threads if args.gl_threads is not None else 'Mesa default'}): "
               f"{_song(args)} fed in real time, model {spec}{', steps compiled' if args.compile else ''}, "
-              f"{args.threads} thread(s), beat guide {args.beat_guide}, {args.seconds:g} s a row")
+              f"{args.threads} thread(s), {options.summary(', ')}, {args.seconds:g} s a row")
         for n in args.dancers:
-            opts = LiveOptions(input=args.input or "", bundle=spec, dancers=n, playback=False,
-                               beat_guide=args.beat_guide, foot_lock=args.foot_lock, smooth=args.smooth,
+            opts = LiveOptions(input=args.input or "", bundle=spec, dance=options.replace(dancers=n), playback=False,
                                device=args.device,
                                compile=args.compile,
                                fps=args.fps, window_process=args.window_process,
@@ -257,9 +252,7 @@ def register(sub) -> None:
     p.add_argument("--dancers", default="1", metavar="LIST",
                    help="batches of dancers for the gpt target, e.g. 1,64 (default 1); the table says "
                         "how many dancers a step serves within the budget; live target: one run each")
-    add_beat_guide_arg(p)
-    p.add_argument("--precision", choices=("fp32", "bf16", "fp16", "int8"), default="fp32",
-                   help="gpt target: the GPT's arithmetic (int8: GPT and extractor, CPU only)")
+    add_dance_args(p, ("beat_guide", "foot_lock", "smooth", "precision"))
     p.add_argument("--pose", choices=("joints", "rotations"), default="joints",
                    help="gpt target: the decoder's output, free joints or rotations on SMPL's skeleton "
                         "with forward kinematics (docs/rig.md; default joints)")
@@ -299,10 +292,10 @@ def run(args) -> int:
         raise MidgetError(f"--gl-threads must be 0 or more, got {args.gl_threads}")
     if args.train_steps < 20:
         raise MidgetError(f"--train-steps must be at least 20 (two log intervals), got {args.train_steps}")
-    check_beat_guide(args)
+    args.options = dance_options(args)     # the live and gpt targets' settings (one dancer count a run)
     args.device = resolve_device(args.device)
     from midget.bundle import check_precision
-    check_precision(args.precision, args.device, compile=args.compile)
+    check_precision(args.options.precision, args.device, compile=args.compile)
     names = [n for n in TARGETS if n != "train"] if args.target == "all" else [args.target]
     rc = 0
     for name in names:

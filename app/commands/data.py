@@ -134,15 +134,16 @@ def run_import_dwm(args) -> int:
 
 
 def run_distill(args) -> int:
-    from midget.bundle import default_beat_guide, load_bundle
-    from midget.data.distill import distill_corpus
+    from midget.bundle import load_bundle
+    from midget.options import GenerationOptions
+    from midget.distill import distill_corpus
     from midget.errors import MidgetError
     from midget.train.loop import resolve_data
 
     if args.source.startswith("mix:"):
         raise MidgetError(f"{args.source}: distill reads one corpus, not a mix")
     bundle = load_bundle(args.bundle)
-    draws = default_beat_guide(bundle.info) if args.draws is None else args.draws
+    draws = GenerationOptions(beat_guide=args.draws).for_bundle(bundle.info).beat_guide
     source = resolve_data(args.source, bundle.cfg.preset, args.cache, seed=args.seed)
     t = time.perf_counter()
     m = distill_corpus(bundle, source, args.out, draws, keep_real=not args.no_real, seed=args.seed,
@@ -157,7 +158,7 @@ def preview_png(bvh_path, png_path, name_map: str = "cmu", frame: int | None = N
     """Render one frame of a BVH file's source joints beside its SMPL retarget (headless)."""
     from PIL import Image
 
-    from app.renderer import Camera, Renderer, Style
+    from app.renderer import Camera, Palette, Renderer  # here: moderngl loads only for a preview
     from midget.data.realmotion import retarget_file
     from midget.errors import MidgetError
 
@@ -169,8 +170,8 @@ def preview_png(bvh_path, png_path, name_map: str = "cmu", frame: int | None = N
     c, s = np.cos(yaw), np.sin(yaw)
     turn = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
     poses = [(p - np.array([out[0, 0], 0.0, out[0, 2]])) @ turn.T for p in (src, out)]
-    with Renderer.headless(*size, style=Style(floor_y=0.0), camera=Camera(), samples=4) as ren:
-        ren.camera.frame_row(2, ren.style.spacing, size[0] / size[1])
+    with Renderer.headless(*size, palette=Palette(floor_y=0.0), camera=Camera(), samples=4) as ren:
+        ren.camera.frame_row(2, ren.palette.spacing, size[0] / size[1])
         ren.draw(poses, colors=[(0.55, 0.6, 0.7), (1.0, 0.55, 0.2)])
         rgb = ren.read_rgb()
     try:

@@ -64,7 +64,7 @@ def render_demo(out: Path, seconds: float, style: str, have_model: bool, reason:
         from midget.bundle import load_bundle
         from midget.generate import generate
         from midget.device import resolve_device
-        motion = generate(load_bundle("default", device=resolve_device("auto")), audio, sr, seed=0)
+        motion = generate(load_bundle("default", device=resolve_device("auto")), audio, sr)
         joints, what = motion.joints, "the default model's dance"
     else:
         what = "the built-in choreographer's dance (no default model is shipped yet)"

@@ -9,12 +9,12 @@ from pathlib import Path
 
 import numpy as np
 
-from app.commands.generate import add_beat_guide_arg, check_beat_guide
-from midget.smoothing import SMOOTH
+from app.commands.generate import add_dance_args, dance_options
 from midget.device import add_device_arg
 from midget.errors import MidgetError
 from midget.metrics.kinetic import ENERGY_MODES
 from midget.metrics.sources import SPLIT_CHOICES
+from midget.options import GenerationOptions
 
 
 def register(sub) -> None:
@@ -56,8 +56,12 @@ def register(sub) -> None:
     p.add_argument("--shifts", type=int, default=0, metavar="N",
                    help="also print each row's BA with the dances moved -N..+N frames against the "
                         "music: a dance that follows the beat peaks at 0, one that does not is flat")
-    add_beat_guide_arg(p)
+    add_dance_args(p, EVAL_DANCE_FIELDS)
     p.set_defaults(func=run)
+
+
+EVAL_DANCE_FIELDS = ("temperature", "top_k", "beat_guide", "foot_lock", "smooth", "style", "precision")
+# what --generated BUNDLE's dances take; each song's dance has seed k, the k-th of the split
 
 
 def _progress(desc: str):
@@ -86,11 +90,10 @@ def _names_bundle(spec: str) -> bool:
     return _is_bundle(path) or not path.exists() or _shipped_name(spec, path)
 
 
-def generate_from_bundle(spec: str, real, device="cpu", beat_guide: int | None = None,
-                         foot_lock: bool = True, smooth: float = SMOOTH) -> dict:
+def generate_from_bundle(spec: str, real, device="cpu", options: GenerationOptions | None = None) -> dict:
     """Generate a dance for the song of every sequence of the evaluated split with the
-    model bundle `spec` (a bundle directory or name), seed k for the k-th sequence, beat
-    guidance `beat_guide`; returns name -> joints (60 fps, y-up)."""
+    model bundle `spec` (a bundle directory or name), seed k for the k-th sequence
+    (`dances_for_split`); returns name -> joints (60 fps, y-up)."""
     try:
         from midget.bundle import load_bundle
         from midget.generate import dances_for_split
@@ -99,17 +102,17 @@ def generate_from_bundle(spec: str, real, device="cpu", beat_guide: int | None =
             "no such directory of motions; as a bundle name, generating"
         raise MidgetError(f"{spec}: {what} needs midget.bundle and midget.generate ({exc})") from None
 
-    return dances_for_split(load_bundle(spec, device=device), real, _progress("generating"), label=spec,
-                            beat_guide=beat_guide, foot_lock=foot_lock, smooth=smooth)
+    options = options or GenerationOptions()
+    bundle = load_bundle(spec, device=device, precision=options.precision)
+    return dances_for_split(bundle, real, options, _progress("generating"), label=spec)
 
 
-def _generated(args, real, from_bundle: bool) -> dict:
+def _generated(args, real, from_bundle: bool, options: GenerationOptions) -> dict:
     from midget.metrics.sources import load_motion_dir
 
     path = Path(args.generated)
     if from_bundle:
-        return generate_from_bundle(args.generated, real, args.device, args.beat_guide, args.foot_lock,
-                                    args.smooth)
+        return generate_from_bundle(args.generated, real, args.device, options)
     if not path.is_dir():
         raise MidgetError(f"{path}: expected a directory of motion files or a model bundle")
     return load_motion_dir(path, args.up, args.fps)
@@ -150,7 +153,7 @@ def baseline_rows(spec: str, real, generated: dict, device="cpu") -> dict:
 
 def shift_table(rows: dict, real, n: int) -> str:
     """Mean BA per row with the dances moved by -n..n frames (every n/6-th shift)."""
-    from midget.metrics.beats import beat_align_by_shift
+    from midget.beats import beat_align_by_shift
     from midget.metrics.sources import generated_beats
 
     if n < 1:
@@ -176,7 +179,7 @@ def run(args) -> int:
     from midget.device import resolve_device
 
     args.device = resolve_device(args.device)
-    check_beat_guide(args)
+    options = dance_options(args)
     if args.shifts < 0:
         raise MidgetError(f"--shifts must be 0 (off) or more, got {args.shifts}")
     if args.fps is not None and args.fps <= 0:
@@ -186,11 +189,11 @@ def run(args) -> int:
     from_bundle = _names_bundle(args.generated)
     if args.baselines and not from_bundle:
         raise MidgetError(f"{args.generated}: --baselines needs a model bundle (its decoder makes the random-code row)")
-    if from_bundle and args.beat_guide is None:     # the bundle's own, said in the table's footer
-        from midget.bundle import default_beat_guide, read_info
-        args.beat_guide = default_beat_guide(read_info(args.generated))
+    if from_bundle:     # the bundle's own guidance, said in the table's footer
+        from midget.bundle import read_info
+        options = options.for_bundle(read_info(args.generated))
     real = open_real(args.real, args.split, args.up, args.fps, progress=_progress("real"))
-    generated = _generated(args, real, from_bundle)
+    generated = _generated(args, real, from_bundle, options)
     label = f"Generated ({Path(args.generated).name})"
     report = evaluate_against(generated, real, energy=args.energy, with_beats=not args.skip_beats,
                               label=label)
@@ -208,8 +211,7 @@ def run(args) -> int:
     split = args.split if args.real.startswith("aistpp:") else "every file"
     print(f"reference: {report.n_reference} real sequences from {args.real}; ground truth: "
           f"{report.settings['split_size']} ({split}); generated: {len(generated)}; "
-          f"energy: {args.energy}" + (f"; beat guide {args.beat_guide}; foot lock "
-                                      f"{'on' if args.foot_lock else 'off'}" if from_bundle else ""))
+          f"energy: {args.energy}" + (f"; {options.summary()}" if from_bundle else ""))
     if missing:
         print(f"no music beats for {len(missing)} generated: {', '.join(missing[:5])}"
               + (" ..." if len(missing) > 5 else ""))

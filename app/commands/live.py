@@ -59,15 +59,15 @@ def parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def style_from_args(args):
-    from app.renderer import Style, parse_color
+def palette_from_args(args):
+    from app.renderer import Palette, parse_color  # here: moderngl loads only for the show
 
-    style = Style()
+    palette = Palette()
     if args.background:
-        style.background = parse_color(args.background)
+        palette.background = parse_color(args.background)
     if args.colors:
-        style.palette = tuple(parse_color(c) for c in args.colors.split(","))
-    return style
+        palette.dancers = tuple(parse_color(c) for c in args.colors.split(","))
+    return palette
 
 
 def run(args) -> int:
@@ -76,9 +76,9 @@ def run(args) -> int:
     if args.list_devices:
         print(list_devices())
         return 0
-    check_generation_args(args)
+    dance = check_generation_args(args)
     from midget.bundle import check_precision
-    check_precision(args.precision, args.device, compile=args.compile)
+    check_precision(dance.precision, args.device, compile=args.compile)
     latency = args.latency if args.latency in ("low", "high") else _seconds(args.latency)
     w, h = parse_size(args.size)
     if not args.fps > 0:
@@ -93,14 +93,10 @@ def run(args) -> int:
         parse_address(args.osc, 7000)
     from app.live import LiveApp, LiveOptions
 
-    opts = LiveOptions(input=args.input, bundle=args.bundle, seed=args.seed, temperature=args.temperature,
-                       top_k=args.top_k, beat_guide=args.beat_guide, foot_lock=args.foot_lock, smooth=args.smooth,
-                       dance_style=args.style,
-                       dancers=args.dancers, playback=not args.no_playback,
+    opts = LiveOptions(input=args.input, bundle=args.bundle, dance=dance, playback=not args.no_playback,
                        blocksize=args.blocksize, latency=latency, fullscreen=args.fullscreen,
-                       width=w, height=h, vmc=args.vmc, osc=args.osc, style=style_from_args(args),
-                       record=args.record, device=args.device,
-                       precision=args.precision, compile=args.compile, fps=args.fps,
+                       width=w, height=h, vmc=args.vmc, osc=args.osc, palette=palette_from_args(args),
+                       record=args.record, device=args.device, compile=args.compile, fps=args.fps,
                        window_process=args.window_process, gl_threads=args.gl_threads)
     return LiveApp(opts).run()
 

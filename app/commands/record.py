@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 import time
 
-from app.commands.generate import add_generation_args, check_generation_args, check_style_arg
+from app.commands.generate import add_generation_args, check_generation_args
 from app.commands.live import parse_size
 from midget.errors import MidgetError
 
@@ -42,14 +42,11 @@ def run(args) -> int:
     from app.recorder import Recorder
     from midget.bundle import load_bundle
 
-    check_generation_args(args)
+    options = check_generation_args(args)
     size = parse_size(args.size)
-    bundle = load_bundle(args.bundle, device=args.device, precision=args.precision)
-    check_style_arg(args, bundle)
+    bundle = load_bundle(args.bundle, device=args.device, precision=options.precision)
     source = open_source(args.song, playback=False, blocksize=512)
-    engine = Engine(bundle, source, dancers=args.dancers, seed=args.seed,
-                    temperature=args.temperature, top_k=args.top_k, beat_guide=args.beat_guide,
-                    foot_lock=args.foot_lock, style=args.style, smooth=args.smooth)
+    engine = Engine(bundle, source, options)
     settings = {"input": args.song, "realtime": args.realtime, "command": "record"}
     rec = Recorder(args.out, engine, settings=settings, say=_say, realtime=args.realtime,
                    video=args.video, video_size=size).start()

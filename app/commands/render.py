@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from app.commands.generate import add_generation_args, check_generation_args, check_style_arg
+from app.commands.generate import add_generation_args, check_generation_args
 from app.commands.live import parse_size
 from midget.errors import MidgetError
 
@@ -47,7 +47,7 @@ def run(args) -> int:
     from midget.generate import generate
     from midget.motion import resample
 
-    check_generation_args(args)
+    options = check_generation_args(args)
     out = Path(args.output)
     if out.suffix.lower() not in VIDEO_SUFFIXES:
         raise MidgetError(f"{out}: expected a video file name ending in {', '.join(VIDEO_SUFFIXES)}")
@@ -55,14 +55,11 @@ def run(args) -> int:
     if not 0 < args.fps <= 240:
         raise MidgetError(f"--fps must be in (0, 240], got {args.fps}")
     bvh, npz = _check_extra(args.bvh, ".bvh"), _check_extra(args.npz, ".npz")
-    bundle = load_bundle(args.bundle, device=args.device, precision=args.precision)
-    check_style_arg(args, bundle)
+    bundle = load_bundle(args.bundle, device=args.device, precision=options.precision)
     t0 = time.perf_counter()
-    motion = generate(bundle, args.song, seed=args.seed, temperature=args.temperature,
-                      top_k=args.top_k, dancers=args.dancers, beat_guide=args.beat_guide,
-                      foot_lock=args.foot_lock, style=args.style, smooth=args.smooth)
+    motion = generate(bundle, args.song, options=options)
     gen_s = time.perf_counter() - t0
-    per_dancer = motion.joints if args.dancers > 1 else motion.joints[None]     # (N, T, 24, 3)
+    per_dancer = motion.joints if options.dancers > 1 else motion.joints[None]     # (N, T, 24, 3)
     if npz is not None:
         with open(npz, "wb") as f:
             rot = {} if motion.rotations is None else {"rotations": motion.rotations}
@@ -70,9 +67,9 @@ def run(args) -> int:
                      codes_up=motion.codes_up, codes_down=motion.codes_down, **rot)
         print(f"wrote {npz}")
     if bvh is not None:
-        for k in range(args.dancers):
-            path = bvh if args.dancers == 1 else bvh.with_name(f"{bvh.stem}_{k}{bvh.suffix}")
-            print(f"wrote {save_motion(path, motion.dancer(k) if args.dancers > 1 else motion)}")
+        for k in range(options.dancers):
+            path = bvh if options.dancers == 1 else bvh.with_name(f"{bvh.stem}_{k}{bvh.suffix}")
+            print(f"wrote {save_motion(path, motion.dancer(k) if options.dancers > 1 else motion)}")
     video = per_dancer
     if args.fps != motion.fps:
         video = np.stack([resample(j, motion.fps, args.fps) for j in per_dancer])

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+from app.commands.generate import dance_options
 from midget.config import PRESETS
 from midget.device import add_device_arg
 from midget.errors import MidgetError
@@ -39,8 +40,7 @@ def run(args) -> int:
         raise MidgetError(f"--hours must be in (0, 1000], got {args.hours}")
     if not args.report_every > 0:
         raise MidgetError(f"--report-every must be positive, got {args.report_every}")
-    if args.seed < 0:
-        raise MidgetError(f"--seed must be 0 or more, got {args.seed}")
+    seed = dance_options(args, seed=args.seed).seed      # the song's and the sampling's
     if args.threads < 1:
         raise MidgetError(f"--threads must be at least 1, got {args.threads}")
     import torch
@@ -52,7 +52,7 @@ def run(args) -> int:
 
     device = resolve_device(args.device)
     r = run_soak(args.hours, accelerated=args.accelerated, bundle=args.bundle, preset=args.preset, device=device,
-                 seed=args.seed, report_every_s=args.report_every * 60.0,
+                 seed=seed, report_every_s=args.report_every * 60.0,
                  say=lambda line: print(line, flush=True))
     print(summary(r))
     if args.json_out:

@@ -26,7 +26,8 @@ from midget.audio.io import load_audio  # noqa: E402
 from midget.bundle import load_bundle  # noqa: E402
 from midget.data.aistpp import AISTDataset  # noqa: E402
 from midget.generate import DanceSession, chunks_to_motion  # noqa: E402
-from midget.style import style_of  # noqa: E402
+from midget.options import GenerationOptions  # noqa: E402
+from midget.data.genres import style_of  # noqa: E402
 
 GREY, ORANGE = (0.7, 0.7, 0.72), (0.95, 0.55, 0.2)
 
@@ -38,7 +39,7 @@ def centred(pose: np.ndarray) -> np.ndarray:
 
 def dance(bundle, audio: np.ndarray, sr: int, beat_guide: int | None = None):
     """The live defaults over the whole song: joints (T, 24, 3) and the style of each frame."""
-    session = DanceSession(bundle, seed=0, beat_guide=beat_guide)
+    session = DanceSession(bundle, GenerationOptions(beat_guide=beat_guide))
     chunks = session.push(audio, sr) + session.flush()
     frames = int(np.ceil(len(audio) / sr * 60))
     styles = [c.style for c in chunks for _ in range(8)]
@@ -72,7 +73,7 @@ def main(argv=None) -> int:
     w = h * 4 // 3
     rows = []
     with Renderer.headless(w, h, samples=4) as r:
-        r.camera.frame_row(2, r.style.spacing, w / h, margin=0.8)
+        r.camera.frame_row(2, r.palette.spacing, w / h, margin=0.8)
         for name in one_per_style(ds):
             seq = ds.load(name, require_music=True)
             audio, sr = load_audio(seq.music_path)

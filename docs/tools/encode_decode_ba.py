@@ -17,7 +17,7 @@ import torch
 
 from midget.config import CODE_FRAMES
 from midget.data.aistpp import AISTDataset
-from midget.metrics.beats import beat_align_score, clip_to_motion, load_beats_json, motion_beats
+from midget.beats import beat_align_score, clip_to_motion, load_beats_json, motion_beats
 
 
 def load_vq(spec: str):

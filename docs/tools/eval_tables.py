@@ -5,7 +5,7 @@
 Each argument names one table row: a label, a report and the report's row (default the
 generated one: the row whose name starts with "Generated"). Prints three tables: the
 motion-quality and beat scores, the physical checks, and per style (the style from each
-sequence's name, `midget.style.style_of`) the per-sequence means of BA and the physical
+sequence's name, `midget.data.genres.style_of`) the per-sequence means of BA and the physical
 checks. FID and Div per style are not printed: a style has 1-3 test dances. An FID or Div
 that is n/a because a feature is constant over the reference set is given over the other
 features and marked with ¹ (`extra.*_without_constant`; reports written before eval gave
@@ -22,7 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from midget.style import style_of  # noqa: E402
+from midget.data.genres import style_of  # noqa: E402
 
 
 def pick(spec: str):

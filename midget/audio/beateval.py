@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from midget.audio.features import BEAT_FLAG, MusicFrontend, column
+from midget.audio.io import load_audio
 from midget.errors import MidgetError
 
 WINDOW_S = 0.07       # +-70 ms
@@ -161,9 +163,6 @@ def evaluate_file(path, ref_beats, trackers: dict, window: float = WINDOW_S, ski
                   tol: float = TEMPO_TOL) -> dict:
     """Run the frontend with each FeatureConfig of `trackers` ({name: cfg}) over an audio
     file and score its beat flags against `ref_beats`: {name: score_track(...)}."""
-    from midget.audio.features import BEAT_FLAG, MusicFrontend, column
-    from midget.audio.io import load_audio
-
     audio, sr = load_audio(path)
     out = {}
     for name, cfg in trackers.items():

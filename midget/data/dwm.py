@@ -42,10 +42,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.signal import stft
 
+from midget import beats as bt
 from midget import skeleton as sk
+from midget.audio.io import load_audio
 from midget.data import realmotion as RM
-from midget.data.aistpp import write_splits
+from midget.data.aistpp import AISTDataset, write_splits
 from midget.data.synth.corpus import progress_bar, write_wav
 from midget.errors import MidgetError
 from midget.export import save_motion
@@ -323,8 +326,6 @@ def plan_pieces(folders: list[DanceFolder]) -> list[dict]:
 def cut_song(audio_path: Path, first_frame: float, frames: int) -> np.ndarray:
     """The song's samples under motion frames [first_frame, first_frame + frames) at 25 fps, mono
     at SAMPLE_RATE; MidgetError naming the file if the song ends before the dance."""
-    from midget.audio.io import load_audio
-
     audio, sr = load_audio(audio_path, sr=SAMPLE_RATE)
     a = int(round(first_frame / SOURCE_FPS * sr))
     b = a + int(round(frames / SOURCE_FPS * sr))
@@ -406,8 +407,6 @@ WINDOW_S = 8.0
 def onset_envelope(audio: np.ndarray, sr: int, fps: float = FPS) -> np.ndarray:
     """Offline onset strength at `fps`: half-wave rectified rise of the log power spectrum,
     summed over bins below 5 kHz (an estimate independent of the music frontend)."""
-    from scipy.signal import stft
-
     hop = sr / fps
     nper = 2048
     _, _, z = stft(audio, fs=sr, nperseg=nper, noverlap=nper - int(round(hop)), boundary=None, padded=False)
@@ -449,9 +448,7 @@ def offline_beats(env: np.ndarray, fps: float = FPS, bpm_range=(60.0, 200.0), ti
 def motion_pulse(joints: np.ndarray) -> np.ndarray:
     """The dance's beat signal (T,): minus the smoothed mean joint speed the motion beats are
     read from, standardised (a speed minimum is a peak)."""
-    from midget.metrics.beats import smoothed_speed
-
-    s = -smoothed_speed(joints)
+    s = -bt.smoothed_speed(joints)
     s = np.concatenate([s, s[-1:]])
     return (s - s.mean()) / (s.std() + 1e-12)
 
@@ -472,14 +469,10 @@ def best_lag(pulse: np.ndarray, env: np.ndarray, max_lag: int) -> tuple[int, flo
 def check_sequence(joints: np.ndarray, wav: Path, shifts=SHIFTS) -> dict:
     """BA under shifts against the frontend's beats and against offline beats, and the lag of
     best correlation between the dance's pulse and the music's onsets, whole and per window."""
-    from midget.audio.io import load_audio
-    from midget.metrics import beats as bt
-    from midget.metrics.sources import beats_from_audio
-
     audio, sr = load_audio(wav)
     env = onset_envelope(audio, sr)
     offline = offline_beats(env)
-    frontend = beats_from_audio(wav)
+    frontend = bt.beats_from_audio(wav)
     curve = lambda b: bt.beat_align_by_shift(b, joints, shifts)
     pulse = motion_pulse(joints)
     win = int(WINDOW_S * FPS)
@@ -492,8 +485,6 @@ def check_sequence(joints: np.ndarray, wav: Path, shifts=SHIFTS) -> dict:
 
 def check_pairing(corpus, shifts=SHIFTS, progress: bool = True) -> dict:
     """`check_sequence` for every paired sequence of an imported corpus, grouped by style."""
-    from midget.data.aistpp import AISTDataset
-
     corpus = Path(corpus)
     manifest = _read_json(corpus / "manifest.json")
     if not isinstance(manifest, dict) or manifest.get("generator") != __name__:

@@ -12,7 +12,7 @@ corpus is analysed once. The beat target is the distance-to-nearest-beat Gaussia
 frontend's beat flags (what a live session would hear).
 
 With `styles` (a style-conditioned GPT, midget/style.py) every sequence also carries the
-index of its style (`style_of(name)`) in that tuple; `sample` and `batches` append the
+index of its style (`style_of(name)`, midget/data/genres.py) in that tuple; `sample` and `batches` append the
 windows' style indices (B,) when asked (`with_style`).
 """
 
@@ -27,13 +27,14 @@ import torch
 
 from midget.audio.features import BEAT_FLAG, MusicFrontend, column
 from midget.beatguide import BEAT_INPUTS, beat_inputs
+from midget.beats import beat_frames_from_flags, load_beats_json
 from midget.config import CODE_FRAMES, FeatureConfig
 from midget.data import windows as W
 from midget.data.aistpp import AISTDataset
+from midget.data.genres import style_of
 from midget.data.mix import window_probabilities
 from midget.data.parallel import run_each
 from midget.errors import MidgetError
-from midget.metrics.beats import beat_frames_from_flags, load_beats_json
 
 BEAT_TARGET_SIGMA = 2.0  # frames
 
@@ -76,7 +77,7 @@ def analyse_music(root, splits, cfg: FeatureConfig, cache_dir: Path | None = Non
     """Write the missing feature caches of the music of `splits` (as `load_paired` would,
     one file at a time) in `workers` processes; returns how many were missing. Each file's
     features depend on that file alone, so the caches are the same bytes in any order."""
-    from tqdm import tqdm
+    from tqdm import tqdm  # slow to import; only the progress bar needs it
 
     ds = AISTDataset(root)
     cache = Path(cache_dir) if cache_dir else Path(root) / "features"
@@ -176,7 +177,6 @@ def load_paired(root, split: str, window: int, stride: int, cfg: FeatureConfig,
     """Paired windows of a split; music features cached in cache_dir (default root/features).
     With `beat_lookahead` (the GPT's lookahead) each frame also gets its chunk's beat inputs;
     with `styles` each sequence its style's index in them."""
-    from midget.style import style_of
     ds = AISTDataset(root)
     names = ds.names(split)
     if not names:

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import multiprocessing as mp
+
 
 def run_each(fn, jobs: list, workers: int, bar) -> None:
     """`fn(job)` for every job: in `workers` spawned processes when that is more than one
     (and there is more than one job), else here in order; `bar.update(1)` after each.
     `fn` must be a module-level function; each job's output depends on that job alone."""
     if workers > 1 and len(jobs) > 1:
-        import multiprocessing as mp
         with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
             for _ in pool.imap_unordered(fn, jobs):
                 bar.update(1)

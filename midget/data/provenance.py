@@ -13,6 +13,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from midget.data.mix import MIX_FILE
+
 _FIELDS = ("generator", "source", "licence")
 
 
@@ -39,8 +41,6 @@ def provenance(root) -> list[dict]:
     """One dict per source of the corpus at `root`: its directory name, and where its
     manifest says so, the generator, the source line, the licence (citation) line and the
     minutes per style; a mix's entries also carry their sampling weight."""
-    from midget.data.mix import MIX_FILE
-
     root = Path(root)
     try:
         mix = json.loads((root / MIX_FILE).read_text())

@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from midget import skeleton as sk
+from midget.beats import load_beats_json
 from midget.data import bvh as B
 from midget.data.aistpp import write_splits
 from midget.data.synth.corpus import progress_bar
@@ -50,7 +51,6 @@ from midget.data.synth import music
 from midget.data.synth.corpus import write_wav
 from midget.errors import MidgetError
 from midget.export import save_motion
-from midget.metrics.beats import load_beats_json
 from midget.motion import Motion, resample
 
 VERSION = 1

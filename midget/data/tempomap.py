@@ -5,7 +5,7 @@ detected, a smooth tempo curve is fitted through them, and the synthetic music e
 plays a track on that beat grid, so the music follows the dance instead of the reverse.
 
 1. Kinematic beats (`kinematic_beats`): the local minima of the smoothed mean joint
-   speed, exactly as the Beat Align Score defines motion beats (`midget.metrics.beats`),
+   speed, exactly as the Beat Align Score defines motion beats (`midget.beats`),
    each with a strength (the minimum's prominence on the speed curve: the pause before
    a step is deep, the noise of a dancer standing still is shallow).
 2. Global beat period (`estimate_period`): the peak of the autocorrelation of the
@@ -46,9 +46,9 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.signal import find_peaks
 from scipy.sparse.linalg import spsolve
 
+from midget.beats import SPEED_SIGMA, motion_beats, smoothed_speed
 from midget.data.synth import music
 from midget.errors import MidgetError
-from midget.metrics.beats import SPEED_SIGMA, motion_beats, smoothed_speed
 
 BPM_RANGE = (70.0, 140.0)   # one octave: the kinematic beat rate of most dance
 SMOOTH = 3.0                # weight of the period-change penalty (frames^2)
@@ -63,7 +63,7 @@ MUSIC_KIND = "synthetic accompaniment on the dance's tempo map"
 def kinematic_beats(joints: np.ndarray, sigma: float = SPEED_SIGMA) -> tuple[np.ndarray, np.ndarray]:
     """Motion beats (M,) frames of joints (T, 24, 3) and their strengths (M,) >= 0.
 
-    The beats are `midget.metrics.beats.motion_beats` (BA's definition); the strength of
+    The beats are `midget.beats.motion_beats` (BA's definition); the strength of
     each is the prominence of its minimum on the smoothed speed curve (m/frame).
     """
     curve = smoothed_speed(joints, sigma)

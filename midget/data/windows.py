@@ -44,6 +44,7 @@ import numpy as np
 import torch
 
 from midget import skeleton
+from midget.data.aistpp import AISTDataset
 from midget.data.mix import window_probabilities
 from midget.errors import MidgetError
 
@@ -292,8 +293,6 @@ class MotionWindows:
 def load_split(root, split: str, window: int, stride: int, rotations: bool = False) -> MotionWindows:
     """Windows of one split of an AIST++-layout directory; with `rotations`, the sequences'
     SMPL poses too (`MotionWindows.rotations`)."""
-    from midget.data.aistpp import AISTDataset
-
     ds = AISTDataset(root)
     names = ds.names(split)
     if not names:

@@ -6,8 +6,7 @@ Every function takes joints (T, 24, 3), y-up metres at 60 fps; `prepare_joints` 
 other frame rates (linear interpolation) and z-up data (by a named option).
 """
 
-from midget.metrics.beats import (beat_align_score, beat_consistency, beat_frames,
-                                  beat_frames_from_flags, motion_beats)
+from midget.beats import beat_align_score, beat_consistency, beat_frames, beat_frames_from_flags, motion_beats
 from midget.metrics.evaluate import CUT_FRAMES, EvalReport, Scores, evaluate, motion_features
 from midget.metrics.fid import diversity, fid, normalize
 from midget.metrics.geometric import geometric_features

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from midget.config import CODE_FRAMES, FeatureConfig
+from midget.data.paired import music_features
 
 
 def random_code_dances(bundle, lengths: dict, seed: int = 0) -> dict:
@@ -72,8 +73,6 @@ def retrieval_dances(songs: dict, lengths: dict, train: dict, train_songs: dict,
                      cfg: FeatureConfig, cache_dir: Path) -> tuple[dict, dict]:
     """songs: evaluated name -> audio path; train: training name -> joints; train_songs:
     training name -> audio path. Returns (name -> retrieved joints, name -> training name)."""
-    from midget.data.paired import music_features
-
     def summaries(paths: dict) -> dict:
         return {n: music_summary(music_features(Path(p), cfg, cache_dir)) for n, p in paths.items()}
 

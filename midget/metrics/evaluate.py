@@ -25,7 +25,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from midget.metrics import beats as bt
+from midget import beats as bt
 from midget.metrics import fid as fd
 from midget.metrics import physical as ph
 from midget.metrics.geometric import geometric_features
@@ -230,7 +230,7 @@ def evaluate(generated, real, music_beats=None, ground_truth=None, ground_truth_
     music_beats / ground_truth_beats: per sequence (list aligned with the motions, or dict
     by name) beat frame numbers at 60 fps or per-frame bool flags; None (or a missing
     entry) leaves BA/BC of that sequence undefined. Beat times in seconds go through
-    `midget.metrics.beats.beat_frames` first.
+    `midget.beats.beat_frames` first.
     energy: "faithful" (reference energy expenditure, comparable with published numbers)
     or "corrected".
     floor: the floor height of the physical checks (metres, y-up; default 0, where the

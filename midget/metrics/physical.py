@@ -126,6 +126,8 @@ def floor_of(joints, floor=0.0) -> float:
     if isinstance(floor, str):
         if floor != "auto":
             raise MidgetError(f"floor must be a height in metres or 'auto', got {floor!r}")
+        # slow to import (the capture importer pulls scipy.signal), and only floor="auto" needs it:
+        # `midget.metrics` stays light for the command line, which imports it to build its parser
         from midget.data.realmotion import floor_height
         return floor_height(_check(joints), FPS)
     return float(floor)

@@ -8,16 +8,13 @@ from pathlib import Path
 import numpy as np
 
 from midget.errors import MidgetError
-from midget.metrics import beats as bt
+from midget import beats as bt
 
 
 def plot_beat_alignment(joints: np.ndarray, music_beat_frames, path, title: str = "",
                         fps: float = 60.0) -> Path:
     """Write a PNG of the speed curve with music and dance beats; returns the path."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     path = Path(path)
     speed = bt.smoothed_speed(joints) * fps                    # (T-1,) m/s
     dance = bt.motion_beats(joints)
@@ -38,10 +35,25 @@ def plot_beat_alignment(joints: np.ndarray, music_beat_frames, path, title: str 
     ax.set_title(title, fontsize=10)
     ax.legend(loc="upper right", fontsize=8, ncol=3)
     fig.tight_layout()
+    return save_png(fig, path)
+
+
+def pyplot():
+    """matplotlib's pyplot, drawing to files (the Agg backend: no display needed)."""
+    import matplotlib  # slow to import, and only figures need it: loaded when one is drawn
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def save_png(fig, path) -> Path:
+    """Write a figure as PNG and close it; returns the path. A file that cannot be written is
+    a one-line MidgetError naming it."""
+    path = Path(path)
     try:
         fig.savefig(path, format="png")
     except OSError as exc:
         raise MidgetError(f"{path}: cannot write ({exc.strerror})") from None
     finally:
-        plt.close(fig)
+        pyplot().close(fig)
     return path

@@ -17,8 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
+from midget import beats as bt
+from midget.data.aistpp import AISTDataset
 from midget.errors import MidgetError
-from midget.metrics import beats as bt
+from midget.export import load_motion
+from midget.metrics.evaluate import evaluate
 from midget.metrics.prepare import prepare_joints
 
 MOTION_EXTS = (".npz", ".pkl", ".bvh", ".csv")
@@ -41,7 +44,6 @@ def load_motion_file(path, up: str = "y", fps: float | None = None) -> np.ndarra
         except (OSError, ValueError) as exc:
             raise MidgetError(f"{path}: not a numeric CSV ({exc})") from None
         return prepare_joints(rows, fps, up, str(path))
-    from midget.export import load_motion
     motion = load_motion(path)
     if motion.joints.ndim != 3:
         raise MidgetError(f"{path}: one dancer per file for evaluation (joints {motion.joints.shape})")
@@ -83,18 +85,6 @@ def music_id_of(name: str) -> str | None:
     return "m" + m.group(1) if m else None
 
 
-def beats_from_audio(path) -> np.ndarray:
-    """Music beat frames (60 fps) from the music frontend's beat flags over an audio file."""
-    try:
-        from midget.audio.features import BEAT_FLAG, MusicFrontend
-    except ImportError as exc:
-        raise MidgetError(f"{path}: no beats file, and reading beats from audio needs "
-                          f"midget.audio.features.MusicFrontend ({exc})") from None
-    frontend = MusicFrontend()
-    frames = frontend.extract(Path(path))                      # (T, D) at 60 fps
-    return bt.beat_frames_from_flags(frames[:, frontend.names.index(BEAT_FLAG)])
-
-
 @dataclass
 class RealSource:
     """Real dances: the reference set (normalisation + FID), the evaluated split (the
@@ -129,7 +119,7 @@ class RealSource:
         if audio is None:
             return None
         if audio not in self._audio_beats:
-            self._audio_beats[audio] = beats_from_audio(audio)
+            self._audio_beats[audio] = bt.beats_from_audio(audio)
         return self._audio_beats[audio]
 
 
@@ -145,7 +135,6 @@ def open_real(spec: str, split: str = "test", up: str = "y", fps: float | None =
     if not spec.startswith("aistpp:"):
         ref = load_motion_dir(spec, up, fps)
         return RealSource(label=spec, reference=ref, split_names=list(ref), root=Path(spec))
-    from midget.data.aistpp import AISTDataset
     ds = AISTDataset(spec[len("aistpp:"):])
     names = ds.names("all")
     if split == "testval":
@@ -180,7 +169,6 @@ def evaluate_against(generated: dict, real: RealSource, energy: str = "faithful"
                      with_beats: bool = True, label: str = "Generated"):
     """`evaluate` a dict of generated dances (name -> joints, 60 fps y-up) against a real
     source: reference set, Ground Truth row of its split, music beats by name."""
-    from midget.metrics.evaluate import evaluate
     gt = {n: real.reference[n] for n in real.split_names}
     gen_beats, gt_beats, missing = {}, {}, []
     if with_beats:

@@ -68,6 +68,7 @@ from torch import nn
 
 from midget.config import GPTConfig
 from midget.errors import MidgetError
+from midget.models import FixedStep, seal_steps
 
 
 def rope_tables(positions: torch.Tensor, head_dim: int, base: float):
@@ -347,20 +348,17 @@ class CrossCondGPT(nn.Module):
 
     @property
     def compiled(self) -> bool:
-        from midget.models import FixedStep
         return isinstance(self._layers_step, FixedStep)
 
     def compile_step(self) -> "CrossCondGPT":
         """torch.compile the layers of `step` (one graph per batch size, compiled on its
         first step: models/__init__.py FixedStep; the same results within float rounding,
         the tests compare them)."""
-        from midget.models import FixedStep
         self._layers_step = FixedStep(self._layers_step_eager)
         return self
 
     def seal_step(self) -> None:
         """Compile no more graphs (models/__init__.py FixedStep.seal)."""
-        from midget.models import seal_steps
         seal_steps(self)
 
 

@@ -12,6 +12,7 @@ import warnings
 
 import torch
 from torch.ao.nn.quantized.dynamic import Linear as Int8Linear   # what quantize_int8 makes of nn.Linear
+from torch.ao.quantization import per_channel_dynamic_qconfig, quantize_dynamic
 
 __all__ = ["Int8Linear", "quantize_int8"]
 
@@ -19,7 +20,6 @@ __all__ = ["Int8Linear", "quantize_int8"]
 def quantize_int8(*modules: torch.nn.Module) -> None:
     """Every nn.Linear of the modules, in place: int8 weights per output channel, inputs
     quantized per call."""
-    from torch.ao.quantization import per_channel_dynamic_qconfig, quantize_dynamic
     with warnings.catch_warnings():      # torch.ao.quantization announces its move to torchao
         warnings.simplefilter("ignore")
         for m in modules:

@@ -34,6 +34,7 @@ from torch import nn
 
 from midget.config import CODE_FRAMES, MusicConfig
 from midget.errors import MidgetError
+from midget.models import FixedStep, seal_steps
 
 
 class Conv(nn.Module):
@@ -118,13 +119,11 @@ class MusicExtractor(nn.Module):
     def compile_step(self) -> "MusicExtractor":
         """torch.compile the streaming step (fixed shapes: one graph, compiled on the first
         step; a compiled session dances the eager dance, tests/test_generate.py)."""
-        from midget.models import FixedStep
         self._step_run, self.compiled = FixedStep(self._run), True
         return self
 
     def seal_step(self) -> None:
         """Compile no more graphs (models/__init__.py FixedStep.seal)."""
-        from midget.models import seal_steps
         seal_steps(self)
 
     def _units(self) -> list[nn.Module]:

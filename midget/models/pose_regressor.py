@@ -31,13 +31,13 @@ from midget.data import windows as W
 from midget.errors import MidgetError
 from midget.losses import reconstruction_loss
 from midget.models.gpt import CrossCondGPT
-from midget.models.vqvae import DecoderState
+from midget.models.vqvae import DecoderState, JointFeatures
 
 UP_CHUNK = CODE_FRAMES * W.UP_DIM        # 360 values: the upper body over one chunk
 DOWN_CHUNK = CODE_FRAMES * W.DOWN_DIM    # 216 values: the lower body (root slot included)
 
 
-class ChunkPoses(nn.Module):
+class ChunkPoses(JointFeatures, nn.Module):
     """Normalised motion features <-> one continuous vector per chunk and body half.
 
     `cfg` gives the reconstruction loss (kind and velocity/acceleration weights) the
@@ -50,17 +50,7 @@ class ChunkPoses(nn.Module):
         self.register_buffer("feat_mean", torch.zeros(W.FEAT_DIM))
         self.register_buffer("feat_std", torch.ones(W.FEAT_DIM))
 
-    # -- normalisation
-
-    def set_normalisation(self, norm: W.Normalisation) -> None:
-        self.feat_mean.copy_(norm.mean)
-        self.feat_std.copy_(norm.std)
-
-    @property
-    def normalisation(self) -> W.Normalisation:
-        return W.Normalisation(self.feat_mean, self.feat_std)
-
-    # -- features <-> chunk vectors
+    # -- features <-> chunk vectors (and joints: JointFeatures)
 
     def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Normalised features (B, T, 72) -> chunks (B, T/8, 360), (B, T/8, 216)."""
@@ -81,23 +71,6 @@ class ChunkPoses(nn.Module):
         """Reconstruction loss of predicted features (B, T, 72) against the real ones."""
         cfg = self.cfg
         return reconstruction_loss(pred.float(), target.float(), cfg.w_vel, cfg.w_acc, cfg.rec_loss)
-
-    # -- joints
-
-    def features_to_joints(self, x: torch.Tensor, origin_xz: torch.Tensor | None = None) -> torch.Tensor:
-        """Normalised features (B, T, 72) -> joints (B, T, 24, 3); differentiable."""
-        return W.raw_to_joints(W.features_to_raw(self.normalisation.invert(x.float())), origin_xz)
-
-    def joints_to_features(self, joints: torch.Tensor, prev_root: torch.Tensor | None = None) -> torch.Tensor:
-        """Joints (B, T, 24, 3) -> normalised features (B, T, 72)."""
-        raw = W.joints_to_raw(joints.to(self.feat_mean), prev_root)
-        return self.normalisation.apply(W.raw_to_features(raw))
-
-    def encode_joints(self, joints: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Joints (B, T, 24, 3) or (T, 24, 3) -> chunks (B, T/8, 360 | 216) (or (T/8, ...))."""
-        single = joints.dim() == 3
-        up, down = self.encode(self.joints_to_features(joints[None] if single else joints))
-        return (up[0], down[0]) if single else (up, down)
 
     # -- streaming
 

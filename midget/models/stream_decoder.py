@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from midget.models import FixedStep
 from midget.models.int8 import quantize_int8
 
 
@@ -97,7 +98,6 @@ class StackedDecoder:
                                       dil * (k - 1), convs[0].in_channels,
                                       _int8_linears(w, b[:, None]) if int8 else None))
         if compiled:
-            from midget.models import FixedStep
             self.step = FixedStep(self.step)
 
     @classmethod

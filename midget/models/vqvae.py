@@ -69,6 +69,7 @@ from midget.config import CODE_FRAMES, VQVAEConfig
 from midget.data import windows as W
 from midget.errors import MidgetError
 from midget.losses import reconstruction_loss
+from midget.models import seal_steps
 from midget.models.quantizer import EMACodebook
 from midget.models.stream_decoder import StackedDecoder
 
@@ -227,7 +228,42 @@ class VQOutput:
 
 # ----------------------------------------------------------------------------- the model
 
-class MotionVQVAE(nn.Module):
+class JointFeatures:
+    """Joints <-> a model's normalised motion features (72,), for the VQ-VAE and the w/o-VQ-VAE
+    ablation's `ChunkPoses` (midget/models/pose_regressor.py) alike: the model holds the
+    normalisation buffers ``feat_mean``/``feat_std`` (72,) and an ``encode(features)`` giving
+    (upper, lower or None)."""
+
+    def set_normalisation(self, norm: W.Normalisation) -> None:
+        self.feat_mean.copy_(norm.mean)
+        self.feat_std.copy_(norm.std)
+
+    @property
+    def normalisation(self) -> W.Normalisation:
+        return W.Normalisation(self.feat_mean, self.feat_std)
+
+    def features_to_joints(self, x: torch.Tensor, origin_xz: torch.Tensor | None = None) -> torch.Tensor:
+        """Normalised features (B, T, 72) -> joints (B, T, 24, 3); differentiable."""
+        return W.raw_to_joints(W.features_to_raw(self.normalisation.invert(x.float())), origin_xz)
+
+    def joints_to_features(self, joints: torch.Tensor, prev_root: torch.Tensor | None = None) -> torch.Tensor:
+        """Joints (B, T, 24, 3) -> normalised features (B, T, 72)."""
+        raw = W.joints_to_raw(joints.to(self.feat_mean), prev_root)
+        return self.normalisation.apply(W.raw_to_features(raw))
+
+    def encode_joints(self, joints: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Joints (B, T, 24, 3) or (T, 24, 3), metres -> `encode` of their features: codes (B, T/8)
+        (the VQ-VAE), chunk vectors (B, T/8, 360 | 216) (ChunkPoses); without the batch
+        dimension for (T, 24, 3)."""
+        single = joints.dim() == 3
+        j = joints[None] if single else joints
+        up, down = self.encode(self.joints_to_features(j))
+        if single:
+            return up[0], (None if down is None else down[0])
+        return up, down
+
+
+class MotionVQVAE(JointFeatures, nn.Module):
     def __init__(self, cfg: VQVAEConfig, two_codebooks: bool = True):
         super().__init__()
         if 2 ** cfg.stages != CODE_FRAMES:
@@ -261,16 +297,6 @@ class MotionVQVAE(nn.Module):
     def _parts(self, x: torch.Tensor) -> list[torch.Tensor]:
         """Features (..., 72) -> each stream's slice: (..., 45), (..., 27); or x itself."""
         return [x[..., :W.UP_DIM], x[..., W.UP_DIM:]] if self.two_codebooks else [x]
-
-    # -- normalisation
-
-    def set_normalisation(self, norm: W.Normalisation) -> None:
-        self.feat_mean.copy_(norm.mean)
-        self.feat_std.copy_(norm.std)
-
-    @property
-    def normalisation(self) -> W.Normalisation:
-        return W.Normalisation(self.feat_mean, self.feat_std)
 
     # -- training
 
@@ -367,25 +393,7 @@ class MotionVQVAE(nn.Module):
                  for half, p in zip(self.halves, (probs_up, probs_down))]
         return self._pose(torch.cat(parts, -1))[0]
 
-    # -- joints
-
-    def features_to_joints(self, x: torch.Tensor, origin_xz: torch.Tensor | None = None) -> torch.Tensor:
-        """Normalised features (B, T, 72) -> joints (B, T, 24, 3); differentiable."""
-        return W.raw_to_joints(W.features_to_raw(self.normalisation.invert(x.float())), origin_xz)
-
-    def joints_to_features(self, joints: torch.Tensor, prev_root: torch.Tensor | None = None) -> torch.Tensor:
-        """Joints (B, T, 24, 3) -> normalised features (B, T, 72)."""
-        raw = W.joints_to_raw(joints.to(self.feat_mean), prev_root)
-        return self.normalisation.apply(W.raw_to_features(raw))
-
-    def encode_joints(self, joints: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Joints (B, T, 24, 3) or (T, 24, 3), metres -> codes (B, T/8) (or (T/8,))."""
-        single = joints.dim() == 3
-        j = joints[None] if single else joints
-        up, down = self.encode(self.joints_to_features(j))
-        if single:
-            return up[0], (None if down is None else down[0])
-        return up, down
+    # -- joints (features_to_joints, joints_to_features, encode_joints: JointFeatures)
 
     @torch.no_grad()
     def decode_joints(self, codes_up: torch.Tensor, codes_down: torch.Tensor | None,
@@ -403,7 +411,6 @@ class MotionVQVAE(nn.Module):
     def seal_step(self) -> None:
         """Compile no more graphs of the streaming decode step (models/__init__.py FixedStep.seal)."""
         if self.stream_compile:
-            from midget.models import seal_steps
             seal_steps(StackedDecoder.of(self))
 
     def decoder_state(self, batch: int, origin_xz: torch.Tensor | None = None) -> DecoderState:

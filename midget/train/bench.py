@@ -15,6 +15,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from midget.config import preset
+from midget.train.gpt import train_gpt
+from midget.train.vqvae import train_vqvae
+
 DATA = "synthetic:16x12"   # 12 s: longer than the paper and small presets' stage-2 window (488 frames)
 
 
@@ -27,10 +31,6 @@ def training_throughput(preset_name: str, device: str = "cpu", steps: int = 40,
                         compile_model: bool = False, data: str = DATA, cache_dir=None,
                         batch: int | None = None) -> dict:
     """samples/s of stage 1 and stage 2 of `preset_name` on `device` (module docstring)."""
-    from midget.config import preset
-    from midget.train.gpt import train_gpt
-    from midget.train.vqvae import train_vqvae
-
     cfg = preset(preset_name)
     out: dict = {"preset": preset_name, "device": str(device), "steps": steps, "compile": compile_model}
     with tempfile.TemporaryDirectory(prefix="midget-bench-train-") as tmp:

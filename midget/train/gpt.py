@@ -19,7 +19,7 @@ reconstruction loss and the beat-align loss on its predicted joints.
 
 Style (`styles=True`, `midget train gpt --styles`): the GPT gets a learned embedding per
 style of the corpus (`GPTConfig.styles`: every style the names of its train, val and test
-splits carry, sorted; `midget.style.style_of`), and every window the one of its sequence, so
+splits carry, sorted; `midget.data.genres.style_of`), and every window the one of its sequence, so
 a session can ask for a style (midget/generate.py). A style only val or test have keeps its
 initial embedding.
 
@@ -51,15 +51,22 @@ from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 
 from midget import losses
-from midget.audio.features import BEAT_TRACKERS, feature_dim
+from midget.audio.features import BEAT_FLAG, BEAT_TRACKERS, column, feature_dim
+from midget.audio.io import load_audio
 from midget.beatguide import BEAT_INPUTS
-from midget.bundle import Bundle, build_gpt, build_music, save_bundle
-from midget.config import CODE_FRAMES, AblationConfig, ModelConfig, TrainConfig
+from midget.beats import beat_align_score, beat_frames_from_flags, clip_to_motion, load_beats_json, motion_beats
+from midget.bundle import (WEIGHTS_FILE, Bundle, build_gpt, build_music, load_bundle, load_state_strict,
+                           save_bundle, sha256)
+from midget.config import CODE_FRAMES, AblationConfig, ModelConfig, TrainConfig, preset
 from midget.data import paired as P
 from midget.data import windows as W
+from midget.data.aistpp import AISTDataset
+from midget.data.genres import corpus_styles, style_of
 from midget.data.provenance import provenance
 from midget.errors import MidgetError
+from midget.generate import generate
 from midget.models.pose_regressor import ChunkPoses
+from midget.options import GenerationOptions
 from midget.train import loop as L
 from midget.train.vqvae import load_vqvae
 
@@ -151,8 +158,6 @@ def stage1(vqvae_run, ablation: AblationConfig | None, preset_name: str | None,
     named preset's and the model (ChunkPoses) is made once the training data are loaded.
     The VQ-VAE switches of `ablation` must match the ones stage 1 was trained with.
     """
-    from midget.config import preset
-
     if ablation is not None and not ablation.vqvae:
         if vqvae_run is not None or preset_name is None:
             raise MidgetError("ablation vqvae=False: stage 2 takes no VQ-VAE run, and needs a preset name")
@@ -176,8 +181,6 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
           ablation: AblationConfig | None = None, preset_name: str | None = None,
           compile_model: bool = False, beat_input: bool = False, beat_tracker: str | None = None,
           styles: bool = False, init=None, workers: int = 1, progress: bool = False) -> Run:
-    from midget.config import preset
-
     rt = L.setup_runtime(device)
     vqvae, vq_cfg = stage1(vqvae_run, ablation, preset_name, rt.device)
     if lookahead not in (0, 1):
@@ -241,7 +244,6 @@ def init_from_bundle(model: MusicToDance, cfg: ModelConfig, vqvae: nn.Module, in
     must be the same model (features, extractor, GPT) over the same VQ-VAE, so its codes mean
     what this run's targets mean. Returns what the run records of it: path, weights SHA-256 and
     the guidance settings of its info (GUIDE_INFO), which the run's bundle keeps."""
-    from midget.bundle import WEIGHTS_FILE, load_bundle, load_state_strict, sha256
     b = load_bundle(init, verify=True)
     where = f"--init {b.path}"
     for part in ("features", "music", "gpt"):
@@ -263,9 +265,7 @@ def init_from_bundle(model: MusicToDance, cfg: ModelConfig, vqvae: nn.Module, in
 
 
 def corpus_styles_of(root: Path) -> tuple[str, ...]:
-    """Every style the names of a corpus's crossmodal splits carry, sorted (midget/style.py)."""
-    from midget.data.aistpp import AISTDataset
-    from midget.style import corpus_styles
+    """Every style the names of a corpus's crossmodal splits carry, sorted (midget/data/genres.py)."""
     ds = AISTDataset(root)
     names = [n for split in ("train", "val", "test") if (Path(root) / "splits" / f"crossmodal_{split}.txt").is_file()
              for n in ds.names(split)]
@@ -390,14 +390,6 @@ def as_bundle(run: Run) -> Bundle:
 def validate(run: Run, songs: int = VAL_SONGS, seconds: float = VAL_SECONDS) -> dict:
     """Teacher-forced CE / accuracy on val windows; BA of free-running dances of val songs,
     sampled plainly (no beat guidance): what training changes is the GPT itself."""
-    from midget.audio.io import load_audio
-    from midget.data.aistpp import AISTDataset
-    from midget.generate import generate
-    from midget.audio.features import BEAT_FLAG, column
-    from midget.metrics.beats import (beat_align_score, beat_frames_from_flags, clip_to_motion,
-                                      load_beats_json, motion_beats)
-    from midget.style import style_of
-
     model = run.model
     was = model.training
     model.eval()
@@ -417,7 +409,7 @@ def validate(run: Run, songs: int = VAL_SONGS, seconds: float = VAL_SECONDS) -> 
         seq = ds.load(name, require_music=True)
         audio, sr = load_audio(seq.music_path)
         style = style_of(name) if run.cfg.gpt.styles else None   # the song's own style
-        motion = generate(bundle, audio[: int(seconds * sr)], sr, seed=0, beat_guide=0, style=style)
+        motion = generate(bundle, audio[: int(seconds * sr)], sr, GenerationOptions(beat_guide=0, style=style))
         if seq.beats_path is not None:
             music = load_beats_json(seq.beats_path)
         else:  # what the frontend hears
@@ -447,13 +439,10 @@ def export(run: Run, metrics: dict) -> Path:
 
 
 def loop(run: Run, progress: bool = True, log_every: int = 10, time_limit: float | None = None) -> dict:
-    tc, rt = run.train_cfg, run.rt
-    logger = L.JsonlLogger(run.out / "metrics.jsonl", enabled=rt.is_main)
-    bar = L.progress_bar(tc.steps, run.step, progress and rt.is_main,
-                         f"gpt {run.cfg.preset} lookahead {run.cfg.gpt.lookahead_codes}")
+    tc = run.train_cfg
+    logger, bar, rate, deadline = L.loop_parts(run, f"gpt {run.cfg.preset} lookahead {run.cfg.gpt.lookahead_codes}",
+                                               progress, time_limit)
     last_val: dict = {}
-    rate = L.StepRate(run.step, tc.batch)
-    deadline = L.Deadline(time_limit, rt)
     run.model.train()
     while run.step < tc.steps:
         terms = train_step(run)
@@ -463,17 +452,10 @@ def loop(run: Run, progress: bool = True, log_every: int = 10, time_limit: float
         bar.set_postfix(**_postfix(terms), refresh=False)
         if run.step % log_every == 0 or last:
             logger.log(step=run.step, split="train", **terms, **rate.read(run.step))
-        if run.step % tc.val_every == 0 or last:
-            if rt.is_main:
-                last_val = validate(run)
-                logger.log(step=run.step, split="val", **last_val)
-                ba = f", BA {last_val['ba']:.3f}" if "ba" in last_val else ""
-                bar.write(f"step {run.step}: val {summary(last_val)}{ba}")
-            rt.barrier()
-            rate.pause(run.step)
-        if run.step % tc.ckpt_every == 0 or last:
-            L.save_run(run)
-            rate.pause(run.step)
+        last_val = L.validate_and_checkpoint(
+            run, last, last_val, lambda: validate(run),
+            lambda v: f"step {run.step}: val {summary(v)}" + (f", BA {v['ba']:.3f}" if "ba" in v else ""),
+            logger, bar, rate)
         if last:
             break
     bar.close()

@@ -32,7 +32,10 @@ import torch
 import torch.distributed as dist
 from safetensors.torch import load_file, save_file
 
+from midget.bundle import load_state_strict
 from midget.config import ModelConfig, load_config
+from midget.data.mix import resolve_mix
+from midget.device import resolve_device
 from midget.errors import MidgetError
 
 
@@ -66,8 +69,6 @@ class Runtime:
 
 def setup_runtime(device: str = "cpu") -> Runtime:
     """The device (and process group, under torchrun) this process trains on."""
-    from midget.device import resolve_device
-
     device = resolve_device(device).type  # auto -> cuda or cpu; under torchrun LOCAL_RANK picks the GPU
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
@@ -90,14 +91,6 @@ def teardown_runtime(rt: Runtime) -> None:
         dist.destroy_process_group()
 
 
-def all_reduce_mean(value: float, rt: Runtime) -> float:
-    if not rt.distributed:
-        return value
-    t = torch.tensor([value], dtype=torch.float64, device=rt.device)
-    dist.all_reduce(t)
-    return t.item() / rt.world_size
-
-
 # ----------------------------------------------------------------------------- data sources
 
 SYNTHETIC_DEFAULTS = {"tiny": (32, 8.0), "small": (240, 32.0), "paper": (600, 60.0)}
@@ -117,7 +110,6 @@ def resolve_data(spec: str, preset_name: str, cache_dir: Path | None = None, see
     source and links them into one directory whose windows are sampled by the weights.
     """
     if spec.startswith("mix:"):
-        from midget.data.mix import resolve_mix
         return resolve_mix(spec, lambda s: resolve_data(s, preset_name, cache_dir, seed, rt, progress),
                            Path(cache_dir or default_cache_dir()), rt)
     if spec == "synthetic" or spec.startswith("synthetic:"):
@@ -131,7 +123,7 @@ def resolve_data(spec: str, preset_name: str, cache_dir: Path | None = None, see
         root = Path(cache_dir or default_cache_dir()) / f"synthetic-{count}x{seconds:g}s-seed{seed}"
         if rt is None or rt.is_main:
             if not (root / "splits" / "crossmodal_train.txt").is_file():
-                try:
+                try:  # optional: an installation may leave the generator out (the error says so)
                     from midget.data.synthetic import generate_corpus
                 except ModuleNotFoundError as exc:
                     if exc.name != "midget.data.synthetic":
@@ -217,8 +209,6 @@ def save_weights(model: torch.nn.Module, path: Path, metadata: dict | None = Non
 
 def load_weights(model: torch.nn.Module, path: Path) -> None:
     """Strict safetensors load; a missing, unexpected or mis-shaped tensor is named."""
-    from midget.bundle import load_state_strict
-
     path = Path(path)
     if not path.is_file():
         raise MidgetError(f"{path}: no such weights file")
@@ -341,6 +331,37 @@ def config_dict(cfg: ModelConfig, **settings) -> dict:
     return {"model": cfg.to_dict(), **settings}
 
 
+def loop_parts(run, desc: str, progress: bool, time_limit: float | None
+               ) -> tuple[JsonlLogger, object, StepRate, Deadline]:
+    """What a stage's loop starts with: its JSONL log (rank 0 writes), progress bar (`desc`),
+    step rate and --time-limit deadline (both counted from now)."""
+    tc, rt = run.train_cfg, run.rt
+    logger = JsonlLogger(run.out / "metrics.jsonl", enabled=rt.is_main)
+    bar = progress_bar(tc.steps, run.step, progress and rt.is_main, desc)
+    return logger, bar, StepRate(run.step, tc.batch), Deadline(time_limit, rt)
+
+
+def validate_and_checkpoint(run, last: bool, last_val: dict, validate, report, logger: JsonlLogger, bar,
+                            rate: StepRate) -> dict:
+    """The end of a training step, the same in both stages: at every ``val_every``-th step and
+    the last, rank 0 validates (``validate()``, the stage's metrics), logs them as a "val" line
+    and writes ``report(metrics)`` above the progress bar while the other ranks wait; at every
+    ``ckpt_every``-th step and the last, the run is checkpointed (`save_run`). Neither counts
+    toward the training rate. Returns the newest validation metrics (`last_val` if none now)."""
+    tc, rt = run.train_cfg, run.rt
+    if run.step % tc.val_every == 0 or last:
+        if rt.is_main:
+            last_val = validate()
+            logger.log(step=run.step, split="val", **last_val)
+            bar.write(report(last_val))
+        rt.barrier()
+        rate.pause(run.step)
+    if run.step % tc.ckpt_every == 0 or last:
+        save_run(run)
+        rate.pause(run.step)
+    return last_val
+
+
 # ----------------------------------------------------------------------------- logging
 
 class JsonlLogger:
@@ -423,7 +444,7 @@ def stop_message(step: int, steps: int) -> str:
 
 
 def progress_bar(total: int, initial: int, enabled: bool, desc: str):
-    from tqdm import tqdm
+    from tqdm import tqdm  # slow to import; only the progress bar needs it
 
     return tqdm(total=total, initial=initial, disable=not enabled, desc=desc, unit="step",
                 dynamic_ncols=True, smoothing=0.1)

@@ -149,11 +149,8 @@ def export(run: Run) -> Path:
 
 def loop(run: Run, progress: bool = True, log_every: int = 10, time_limit: float | None = None) -> dict:
     tc, rt = run.train_cfg, run.rt
-    logger = L.JsonlLogger(run.out / "metrics.jsonl", enabled=rt.is_main)
-    bar = L.progress_bar(tc.steps, run.step, progress and rt.is_main, f"vqvae {run.cfg.preset}")
+    logger, bar, rate, deadline = L.loop_parts(run, f"vqvae {run.cfg.preset}", progress, time_limit)
     last_val: dict = {}
-    rate = L.StepRate(run.step, tc.batch)
-    deadline = L.Deadline(time_limit, rt)
     run.model.train()
     while run.step < tc.steps:
         terms = train_step(run)
@@ -169,17 +166,11 @@ def loop(run: Run, progress: bool = True, log_every: int = 10, time_limit: float
                          for name, s in zip(names, stats)}
             logger.log(step=run.step, split="train", **terms, **codebooks,
                        **rate.read(run.step), lr=run.optimizer.param_groups[0]["lr"])
-        if run.step % tc.val_every == 0 or last:
-            if rt.is_main:
-                last_val = validate(run.model, run.val, rt.device)
-                logger.log(step=run.step, split="val", **last_val)
-                bar.write(f"step {run.step}: val MPJPE {last_val['mpjpe_mm']:.1f} mm "
-                          f"(world {last_val['mpjpe_world_mm']:.1f} mm), usage {usage:.0f}%")
-            rt.barrier()
-            rate.pause(run.step)
-        if run.step % tc.ckpt_every == 0 or last:
-            L.save_run(run)
-            rate.pause(run.step)
+        last_val = L.validate_and_checkpoint(
+            run, last, last_val, lambda: validate(run.model, run.val, rt.device),
+            lambda v: f"step {run.step}: val MPJPE {v['mpjpe_mm']:.1f} mm (world {v['mpjpe_world_mm']:.1f} mm), "
+                      f"usage {usage:.0f}%",
+            logger, bar, rate)
         if last:
             break
     bar.close()

@@ -181,5 +181,5 @@ def progress_bar(total: int, enabled: bool, desc: str = "synth tracks", unit: st
     """A tqdm bar, or an object with the same update/close that shows nothing."""
     if not enabled:
         return _NoBar()
-    from tqdm import tqdm
+    from tqdm import tqdm  # slow to import; only a shown bar needs it
     return tqdm(total=total, desc=desc, unit=unit)

@@ -43,10 +43,6 @@ class Keys:
     def last(self) -> np.ndarray:
         return self.v[-1].copy()
 
-    @property
-    def last_time(self) -> float:
-        return self.t[-1]
-
     def key(self, t: float, value, bump=None, snap: float = 1.0):
         """Value at beat t; `bump` (D,) is added along the segment that ends here."""
         value = np.asarray(value, dtype=np.float64).reshape(self.dim)

@@ -29,8 +29,12 @@ import os
 import shutil
 from pathlib import Path
 
+from midget.bundle import WEIGHTS_FILE, sha256
 from midget.data.aistpp import AISTDataset, parse_name, write_splits
 from midget.errors import MidgetError
+from midget.export import save_motion
+from midget.generate import generate
+from midget.options import GenerationOptions
 
 GUIDED_DANCER_PREFIX = "9"
 
@@ -56,11 +60,7 @@ def distill_corpus(bundle, source, out, draws: int, keep_real: bool = True, seed
                    progress: bool = True) -> dict:
     """Write OUT (module docstring) from `source` (an AIST++-layout directory) with `bundle`
     (a loaded Bundle) guided by `draws` draws a step. Returns the manifest."""
-    from tqdm import tqdm
-
-    from midget.bundle import WEIGHTS_FILE, sha256
-    from midget.export import save_motion
-    from midget.generate import generate
+    from tqdm import tqdm  # slow to import; only the progress bar needs it
 
     if draws < 2:
         raise MidgetError(f"--draws {draws}: beat guidance chooses among at least 2 draws a step")
@@ -93,11 +93,13 @@ def distill_corpus(bundle, source, out, draws: int, keep_real: bool = True, seed
         song = src.music_path(name)
         if song is None:
             raise MidgetError(f"{src.root / 'wavs'}: no music for {name}")
-        motion = generate(bundle, song, seed=seed + k, beat_guide=draws, foot_lock=False, smooth=0.0)
+        motion = generate(bundle, song, options=GenerationOptions(seed=seed + k, beat_guide=draws, foot_lock=False,
+                                                                  smooth=0.0))
         save_motion(out / "motions" / f"{gname}.pkl", motion)   # written whole or not at all
 
     write_splits(out, {"train": guided + (train if keep_real else []), "val": src.names("val"),
                        "test": src.names("test")})
+    # the generator's name as corpora have always recorded it (the module was midget/data/distill.py)
     manifest = {"generator": "midget.data.distill", "source": str(src.root.resolve()),
                 "bundle": str(bundle.path) if bundle.path else bundle.name,
                 "bundle_sha256": sha256(bundle.path / WEIGHTS_FILE) if bundle.path else None,

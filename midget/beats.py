@@ -1,4 +1,6 @@
-"""Beat Align Score (BA) and Beat Consistency (BC) at 60 fps (facts.md §4).
+"""Motion beats, music beat lists, Beat Align Score (BA) and Beat Consistency (BC) at 60 fps
+(facts.md §4): the one definition of a beat that the corpus readers (midget/data/), training
+and the metrics (midget/metrics/, which re-exports the scores) share.
 
 Motion beats are the strict local minima (neighbour order 1, end points excluded) of the
 mean joint speed ``s[t] = mean_j ‖p[t+1, j] − p[t, j]‖`` (T-1 values) after smoothing
@@ -116,3 +118,15 @@ def load_beats_json(path) -> np.ndarray:
     if not isinstance(beats, list) or not all(isinstance(x, (int, float)) for x in beats):
         raise MidgetError(f"{path}: expected {{\"beats\": [seconds, ...]}}")
     return beat_frames(beats, "seconds")
+
+
+def beats_from_audio(path) -> np.ndarray:
+    """Music beat frames (60 fps) from the music frontend's beat flags over an audio file."""
+    try:  # optional here: only a song without a beats file needs the frontend (aubio); the error says so
+        from midget.audio.features import BEAT_FLAG, MusicFrontend
+    except ImportError as exc:
+        raise MidgetError(f"{path}: no beats file, and reading beats from audio needs "
+                          f"midget.audio.features.MusicFrontend ({exc})") from None
+    frontend = MusicFrontend()
+    frames = frontend.extract(Path(path))                      # (T, D) at 60 fps
+    return beat_frames_from_flags(frames[:, frontend.names.index(BEAT_FLAG)])

@@ -39,7 +39,7 @@ import numpy as np
 import torch
 
 from midget.audio.features import MusicFrontend
-from midget.beatguide import BEAT_GUIDE, BEAT_INPUTS, REACH, BeatClock, chunk_beat_input, guided_decode, near_beats
+from midget.beatguide import BEAT_INPUTS, REACH, BeatClock, chunk_beat_input, guided_decode, near_beats
 from midget.bundle import Bundle
 from midget.models.int8 import Int8Linear
 from midget.config import CODE_FRAMES, ModelConfig, preset
@@ -48,6 +48,7 @@ from midget.models.gpt import CrossCondGPT, count_parameters
 from midget.models.music import MusicExtractor
 from midget.models.stream_decoder import StackedDecoder
 from midget.models.vqvae import MotionVQVAE
+from midget.options import BEAT_GUIDE
 
 BUDGET_MS = 1000.0 * CODE_FRAMES / 60.0   # one code step of audio: 133.3 ms
 
