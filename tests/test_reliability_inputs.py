@@ -445,6 +445,8 @@ def test_full_disk_leaves_no_half_written_output(bundle_dir, tmp_path, full_disk
     (["generate", "{song}", "-o", "{tmp}/d.npz", "--seed", "x"], "generate: argument --seed: invalid int value: 'x'"),
     (["generate", "{song}", "-o", "{tmp}/d.npz", "--dancers", "0"], "--dancers must be 1 to 64"),
     (["generate", "{song}", "-o", "{tmp}/d.npz", "--temperature", "-1"], "--temperature must be 0 or more"),
+    (["generate", "{song}", "-o", "{tmp}/d.npz", "--temperature", "nan"], "--temperature must be a finite number, got nan"),
+    (["render", "{song}", "-o", "{tmp}/v.mp4", "--smooth", "inf"], "--smooth must be a finite number, got inf"),
     (["generate", "{song}", "-o", "{tmp}/d.txt"], "unknown motion format '.txt'"),
     (["generate", "{song}", "-o", "{tmp}/a-file/d.npz"], "a-file: output directory does not exist"),
     (["generate", "{song}", "-o", "/proc/d.npz"], "/proc/d.npz: cannot write"),
