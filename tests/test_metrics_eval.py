@@ -215,3 +215,35 @@ def test_physical_table_scales_each_column():
                                 "Pen_mm", "Pmax_mm", "Jitter"]
     assert lines[2].split() == ["A", "0.150", "0.049", "4.00", "16.02", "0.283", "88.6", "0.29", "6.1", "661"]
     assert lines[3].split() == ["B"] + ["n/a"] * 9
+
+
+def test_energy_row_and_style_agreement():
+    """Four real dances, two house (arms swung at 1 Hz, small) and two waltz (arms swung wide,
+    slowly): each generated dance, named after a real one, copies a dance of the other style's
+    size, so its nearest real dance (its own left out) has the other style; the Ground Truth's
+    nearest is its partner of the same style."""
+    from midget.metrics import energy as E
+    from midget.metrics.evaluate import evaluate, format_energy_table
+    from midget.skeleton import rest_pose
+
+    t = np.arange(600) / 60.0
+
+    def dance(amp, hz, phase=0.0):
+        j = np.repeat(rest_pose()[None], len(t), 0)
+        j[:, 16:, 1] += amp * np.sin(2 * np.pi * hz * t + phase)[:, None]
+        j[:, :, 1] -= j[:, :, 1].min()
+        return j
+
+    names = ["gHS_sBM_cAll_d01_mHS0001_ch01", "gHS_sBM_cAll_d02_mHS0002_ch01",
+             "gWZ_sBM_cAll_d01_mWZ0001_ch01", "gWZ_sBM_cAll_d02_mWZ0002_ch01"]
+    real = dict(zip(names, [dance(0.05, 1.0), dance(0.05, 1.0, 1.0), dance(0.4, 0.5), dance(0.4, 0.5, 1.0)]))
+    swapped = dict(zip(names, [real[names[2]], real[names[3]], real[names[0]], real[names[1]]]))
+    report = evaluate(swapped, real, ground_truth=real)
+    gt, gen = report.rows["Ground Truth"], report.rows["Generated"]
+    assert gt.style_agreement == 1.0 and gen.style_agreement == 0.0
+    assert gen.extra["styles"] == {"house": {"waltz": 2}, "waltz": {"house": 2}}
+    assert gen.joint_speed == pytest.approx(np.mean([E.joint_speed(j) for j in real.values()]))
+    assert gen.dance_distance == pytest.approx(E.distance_between_dances(list(swapped.values())))
+    lines = format_energy_table(report.rows).splitlines()
+    assert lines[0].split() == ["Method", "Speed", "Change%", "Spread", "Between", "Style%"]
+    assert lines[3].split()[-1] == "0.0" and lines[2].split()[-1] == "100.0"

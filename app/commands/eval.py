@@ -1,7 +1,8 @@
 """`midget eval`: FID_k, FID_g, Div_k, Div_g, BA and BC of generated dances against real
 ones, printed in the layout of the paper's Table 1 with a Ground Truth row, then the
 physical checks of the same rows (PFC, bone-length CV, foot sliding, ground penetration,
-jitter)."""
+jitter), then the dance's energy (joint speed, how often and how far the pose changes, the
+distance between the dances, the style each dance resembles)."""
 
 from __future__ import annotations
 
@@ -20,13 +21,15 @@ from midget.options import GenerationOptions
 def register(sub) -> None:
     p = sub.add_parser(
         "eval", help="score generated dances (FID_k, FID_g, Div_k, Div_g, BA, BC; PFC, bone CV, "
-                     "foot sliding, penetration, jitter)",
+                     "foot sliding, penetration, jitter; speed, pose change, variety)",
         description="Score generated dances against real ones as the published AIST++ numbers "
         "were computed: features of the first 1200 frames (60 fps, y-up, joint 0 of frame 0 "
         "at the origin), normalised with the real reference set's statistics; BA/BC over the "
         "full length with sigma = 3 frames. A second table gives the physical checks over the full "
         "length: EDGE's PFC, bone-length CV, toe sliding on the floor (y = 0), ground penetration "
-        "and jitter (docs/metrics.md). With --real aistpp:PATH the reference set is every "
+        "and jitter (docs/metrics.md); a third the dance's energy: joint speed, how often and how far "
+        "the pose changes, the distance between the dances and whether each is closest to real dances "
+        "of its song's style. With --real aistpp:PATH the reference set is every "
         "usable sequence of the dataset and the split's sequences form the Ground Truth row; "
         "with a directory, its files are both.")
     p.add_argument("--generated", required=True, metavar="DIR_OR_BUNDLE",
@@ -204,6 +207,7 @@ def run(args) -> int:
         report.per_sequence += [r for r in extra.per_sequence if r["row"] == row]
     print(report.table())
     print(report.physical_table())
+    print(report.energy_table())
     if args.shifts:
         rows = {"Ground Truth": {n: real.reference[n] for n in real.split_names}, label: generated, **baselines}
         print(shift_table(rows, real, args.shifts))

@@ -26,6 +26,9 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from midget import beats as bt
+from midget.data.genres import style_of
+from midget.errors import MidgetError
+from midget.metrics import energy as en
 from midget.metrics import fid as fd
 from midget.metrics import physical as ph
 from midget.metrics.geometric import geometric_features
@@ -42,6 +45,14 @@ PHYSICAL_COLUMNS = (("pfc_5s", "PFC", 1, 3), ("pfc", "PFC_all", 1, 3),
                     ("penetration_mean", "Pen_mm", 1000, 2), ("penetration_max", "Pmax_mm", 1000, 1),
                     ("jitter", "Jitter", 1, 0))
 PHYSICAL_KEYS = tuple(key for key, *_ in PHYSICAL_COLUMNS)
+ENERGY_COLUMNS = (("joint_speed", "Speed", 1, 3), ("pose_change", "Change%", 100, 1),
+                  ("pose_spread", "Spread", 1, 3), ("dance_distance", "Between", 1, 3),
+                  ("style_agreement", "Style%", 100, 1))
+ENERGY_LEGEND = ("Speed: mean joint speed (m/s); Change%: 1 s steps in which the heading-aligned, "
+                 "root-relative pose moves > 10 cm RMS; Spread: RMS distance of the pose from its mean in "
+                 "4 s windows (m); Between: mean distance between the dances' pose and speed signatures; "
+                 "Style%: dances whose nearest real dance (kinetic features, itself left out) has their "
+                 "song's style (midget/metrics/energy.py)")
 PHYSICAL_LEGEND = ("PFC: EDGE's Physical Foot Contact (x10000) averaged over 5 s clips, PFC_all over "
                    "whole dances; CV: bone-length coefficient of variation, median / worst of the 23 "
                    "bones (%); Slide: toe speed on the floor (m/s); Floor%: toe frames on the floor; "
@@ -76,6 +87,11 @@ class Scores:
     penetration_mean: float | None = None
     penetration_max: float | None = None
     jitter: float | None = None
+    joint_speed: float | None = None       # the dance's energy (midget.metrics.energy), means
+    pose_change: float | None = None
+    pose_spread: float | None = None
+    dance_distance: float | None = None    # between the set's dances (one value for the set)
+    style_agreement: float | None = None   # share whose nearest real dance has its song's style
     extra: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
 
@@ -92,6 +108,9 @@ class EvalReport:
 
     def physical_table(self) -> str:
         return format_physical_table(self.rows)
+
+    def energy_table(self) -> str:
+        return format_energy_table(self.rows)
 
     def to_json(self) -> dict:
         return _finite({"rows": {k: asdict(v) for k, v in self.rows.items()},
@@ -205,19 +224,53 @@ def _beat_scores(joints: np.ndarray, music: np.ndarray | None) -> dict:
 
 
 def _score_row(label: str, motions: dict, beats: dict, real_k, real_g, energy, per_seq,
-               floor=0.0) -> Scores:
+               floor=0.0, real_names: list | None = None) -> Scores:
     feats = [motion_features(j, energy) for j in motions.values()]
     fk = np.stack([f[0] for f in feats])                       # (N, 72)
     fg = np.stack([f[1] for f in feats])                       # (N, 32)
-    ba, bc, physical = [], [], []
+    ba, bc, physical, energies = [], [], [], []
     for name, joints in motions.items():
         r = _beat_scores(joints, _as_frames(beats.get(name)))
         phys = ph.physical_scores(joints, floor)
-        per_seq.append({"row": label, "name": name, **r, **phys})
+        e = en.energy_scores(joints)
+        per_seq.append({"row": label, "name": name, **r, **phys, **e})
         ba.append(r["ba"])
         bc.append(r["bc"])
         physical.append(phys)
-    return score_set(fk, fg, real_k, real_g, ba, bc, physical)
+        energies.append(e)
+    s = score_set(fk, fg, real_k, real_g, ba, bc, physical)
+    add_energy(s, list(motions.values()), energies)
+    s.style_agreement, s.extra["styles"] = _style_agreement(list(motions), fk, real_k, real_names)
+    return s
+
+
+def add_energy(s: Scores, motions: list, energies: list) -> None:
+    """Set the row's energy fields: the means of per-sequence `energy_scores`, and the distance
+    between the set's dances."""
+    for key in ("joint_speed", "pose_change", "pose_spread"):
+        values = [e[key] for e in energies if math.isfinite(e[key])]
+        setattr(s, key, float(np.mean(values)) if values else None)
+    s.dance_distance = en.distance_between_dances(motions) if len(motions) >= 2 else None
+
+
+def _styles(names) -> list | None:
+    """The style of each name's genre code, or None when a name carries none."""
+    try:
+        return [style_of(n) for n in names]
+    except MidgetError:
+        return None
+
+
+def _style_agreement(names: list, fk: np.ndarray, real_k: np.ndarray, real_names: list | None):
+    """(share, table) of `energy.style_agreement` with each dance's own real dance left out of
+    the neighbours; (None, None) where the names carry no styles or the real set has one."""
+    gen_styles = _styles(names)
+    real_styles = _styles(real_names) if real_names else None
+    if gen_styles is None or real_styles is None or len(set(real_styles)) < 2:
+        return None, None
+    index = {n: i for i, n in enumerate(real_names)}
+    r = en.style_agreement(fk, gen_styles, real_k, real_styles, exclude=[index.get(n, -1) for n in names])
+    return r["agreement"], r["table"]
 
 
 def evaluate(generated, real, music_beats=None, ground_truth=None, ground_truth_beats=None,
@@ -253,9 +306,9 @@ def evaluate(generated, real, music_beats=None, ground_truth=None, ground_truth_
         gt = prep(ground_truth, "ground_truth_")
         gt_beats = _named(ground_truth_beats, "ground_truth_") if ground_truth_beats is not None else {}
         rows["Ground Truth"] = _score_row("Ground Truth", gt, gt_beats, real_k, real_g, energy, per_seq,
-                                            floor)
+                                            floor, list(ref))
     gen_beats = _named(music_beats, "generated_") if music_beats is not None else {}
-    rows[label] = _score_row(label, gen, gen_beats, real_k, real_g, energy, per_seq, floor)
+    rows[label] = _score_row(label, gen, gen_beats, real_k, real_g, energy, per_seq, floor, list(ref))
     settings = {"energy": energy, "cut_frames": CUT_FRAMES, "fps": 60, "up": "y",
                 "input_fps": fps, "input_up": up, "speed_sigma": bt.SPEED_SIGMA,
                 "beat_sigma": bt.BEAT_SIGMA, "floor": floor, "contact_height": ph.CONTACT_HEIGHT,
@@ -291,11 +344,20 @@ def format_table(rows: dict) -> str:
     return "\n".join(lines)
 
 
-def format_physical_table(rows: dict) -> str:
-    """The physical checks of the same rows (scaled as `PHYSICAL_COLUMNS` says), with a legend."""
+def _scaled_table(rows: dict, columns, legend: str) -> str:
     def cell(value, scale, digits):
         return _cell(None if value is None else value * scale, digits)
 
-    cells = {label: [cell(getattr(s, key), scale, digits) for key, _, scale, digits in PHYSICAL_COLUMNS]
+    cells = {label: [cell(getattr(s, key), scale, digits) for key, _, scale, digits in columns]
              for label, s in rows.items()}
-    return "\n".join(_grid(rows, [h for _, h, *_ in PHYSICAL_COLUMNS], cells) + [PHYSICAL_LEGEND])
+    return "\n".join(_grid(rows, [h for _, h, *_ in columns], cells) + [legend])
+
+
+def format_physical_table(rows: dict) -> str:
+    """The physical checks of the same rows (scaled as `PHYSICAL_COLUMNS` says), with a legend."""
+    return _scaled_table(rows, PHYSICAL_COLUMNS, PHYSICAL_LEGEND)
+
+
+def format_energy_table(rows: dict) -> str:
+    """The dance's energy in the same rows (`ENERGY_COLUMNS`), with a legend."""
+    return _scaled_table(rows, ENERGY_COLUMNS, ENERGY_LEGEND)
