@@ -126,6 +126,8 @@ class TrainConfig:
     stride: int = 8            # frames between window starts
     beat_align_weight: float = 1.0
     code_noise: float = 0.0    # stage 2: chance that a previous-code input is replaced by a random code
+    self_feed: float = 0.0     # stage 2: chance that a previous-code input is the GPT's own draw for that
+                               # chunk (a first, gradient-free pass), so it learns to go on from its own samples
     val_every: int = 500
     ckpt_every: int = 1000
     seed: int = 0

@@ -105,6 +105,46 @@ def test_code_noise_replaces_the_given_fraction_of_history_codes():
     assert changed == pytest.approx(0.3 * (1 - 1 / 256), abs=0.005)
 
 
+def test_self_feed_puts_the_models_own_draws_into_the_history():
+    """Logits certain of code 7 + t at step t: with p = 1 every history entry t >= 1 becomes the
+    draw for its chunk, the code 7 + (t - 1); entry 0 (the real code before the window) stays; a
+    fraction p of the entries changes otherwise."""
+    codes = torch.zeros(3, 10, dtype=torch.int64)
+    logits = torch.full((3, 10, 32), -1e9)
+    logits[:, torch.arange(10), 7 + torch.arange(10)] = 0.0
+    fed = G.feed_own(codes, logits, 1.0)
+    assert torch.equal(fed[:, 0], codes[:, 0])
+    assert torch.equal(fed[:, 1:], (7 + torch.arange(9)).expand(3, 9))
+    assert torch.equal(G.feed_own(codes, logits, 0.0), codes)
+    torch.manual_seed(0)
+    big = torch.zeros(64, 500, dtype=torch.int64)
+    draws = torch.zeros(64, 500, 4)
+    draws[..., 3] = 50.0
+    assert (G.feed_own(big, draws, 0.3)[:, 1:] == 3).float().mean().item() == pytest.approx(0.3, abs=0.01)
+
+
+@pytest.mark.slow
+def test_stage2_with_self_feed_trains_and_resumes_bit_for_bit(tmp_path):
+    from safetensors.torch import load_file
+
+    from midget.train.vqvae import train_vqvae
+
+    cache = tmp_path / "cache"
+    train_vqvae("tiny", "synthetic:12x8", tmp_path / "vq", steps=2, cache_dir=cache, progress=False)
+    G.train_gpt(tmp_path / "vq", "synthetic:12x8", tmp_path / "straight", steps=4, cache_dir=cache,
+                progress=False, self_feed=0.5)
+    G.train_gpt(tmp_path / "vq", "synthetic:12x8", tmp_path / "resumed", steps=2, cache_dir=cache,
+                progress=False, self_feed=0.5)
+    G.train_gpt(tmp_path / "vq", "synthetic:12x8", tmp_path / "resumed", steps=4, cache_dir=cache,
+                resume=True, progress=False, self_feed=0.5)
+    a = load_file(str(tmp_path / "straight" / "bundle" / "model.safetensors"))
+    b = load_file(str(tmp_path / "resumed" / "bundle" / "model.safetensors"))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    G.train_gpt(tmp_path / "vq", "synthetic:12x8", tmp_path / "plain", steps=4, cache_dir=cache, progress=False)
+    c = load_file(str(tmp_path / "plain" / "bundle" / "model.safetensors"))
+    assert any(not torch.equal(a[k], c[k]) for k in a if k.startswith("gpt."))   # the feed changed training
+
+
 def test_feature_cache_key_ignores_fields_at_their_old_default():
     import dataclasses
     import hashlib

@@ -100,6 +100,10 @@ def _stage2(p: argparse.ArgumentParser) -> None:
     p.add_argument("--code-noise", type=float, default=None, metavar="P",
                    help="chance that a history code is replaced by a random one in training, so the "
                         "model has to take the beat from the music (default: the preset's)")
+    p.add_argument("--self-feed", type=float, default=None, metavar="P",
+                   help="chance that a history code is the model's own draw for that chunk (from a first, "
+                        "gradient-free pass over the window), so it learns to go on from its own samples as "
+                        "it must when it generates (default: the preset's, 0)")
     p.add_argument("--beat-input", action="store_true",
                    help="the GPT also reads the causal beat clock's prediction for each chunk (where "
                         "the beats fall in its 8 frames, and the beat phase): docs/beat-clock.md")
@@ -128,9 +132,10 @@ def _check(args) -> None:
         raise MidgetError(f"--timing-weight must be 0 or more, got {args.timing_weight}")
     if getattr(args, "time_limit", None) is not None and not args.time_limit > 0:
         raise MidgetError(f"--time-limit must be more than 0 minutes, got {args.time_limit:g}")
-    noise = getattr(args, "code_noise", None)
-    if noise is not None and not 0 <= noise < 1:
-        raise MidgetError(f"--code-noise must be in [0, 1), got {noise}")
+    for flag in ("code_noise", "self_feed"):
+        p = getattr(args, flag, None)
+        if p is not None and not 0 <= p < 1:
+            raise MidgetError(f"--{flag.replace('_', '-')} must be in [0, 1), got {p}")
 
 
 def run_vqvae(args) -> int:
@@ -159,7 +164,7 @@ def run_gpt(args) -> int:
                   seed=args.seed, beat_weight=args.beat_weight, code_noise=args.code_noise,
                   progress=not args.no_progress, compile_model=args.compile,
                   beat_input=args.beat_input, beat_tracker=args.beat_tracker, styles=args.styles,
-                  init=args.init, time_limit=args.time_limit, workers=args.workers)
+                  init=args.init, time_limit=args.time_limit, workers=args.workers, self_feed=args.self_feed)
     ba = f", BA {r['ba']:.3f}" if "ba" in r else ""
     print(f"step {r['step']}: val CE {r.get('ce_up', float('nan')):.3f}/{r.get('ce_down', float('nan')):.3f}{ba}; "
           f"bundle {r['bundle']}")
@@ -198,7 +203,7 @@ def run_all(args) -> int:
                   cache_dir=args.cache, seed=args.seed, beat_weight=args.beat_weight,
                   code_noise=args.code_noise, progress=not args.no_progress, compile_model=args.compile,
                   beat_input=args.beat_input, beat_tracker=args.beat_tracker, styles=args.styles,
-                  workers=args.workers)
+                  workers=args.workers, self_feed=args.self_feed)
     ba = f", BA {r['ba']:.3f}" if "ba" in r else ""
     print(f"stage 2: val CE {r.get('ce_up', float('nan')):.3f}/{r.get('ce_down', float('nan')):.3f}{ba}; "
           f"bundle {r['bundle']}")

@@ -87,7 +87,7 @@ class MusicToDance(nn.Module):
         self.register_buffer("feat_std", torch.ones(d))
 
     def forward(self, feats: torch.Tensor, up: torch.Tensor, down: torch.Tensor | None, code_noise: float = 0.0,
-                beat_in: torch.Tensor | None = None, style: torch.Tensor | None = None):
+                beat_in: torch.Tensor | None = None, style: torch.Tensor | None = None, self_feed: float = 0.0):
         """feats (B, W, D) raw frontend features, codes (B, N) -> logits for chunks 1..N-1
         (without a VQ-VAE: pose chunks (B, N, 360 | 216) -> predicted chunks). A GPT with
         beat inputs takes them from beat_in (B, W, E), frame 8j holding chunk j's; a GPT with
@@ -97,12 +97,29 @@ class MusicToDance(nn.Module):
         if self.gpt.cfg.beat_dim:  # target chunk j's beat clock, as the session appends it
             beat = beat_in[:, ::CODE_FRAMES][:, 1:up.shape[1]]                      # (B, N-1, E)
             music_in = torch.cat([music_in, beat.to(music_in.dtype)], -1)           # (B, N-1, M + E)
+        if self_feed > 0:   # the model's own draws as history: what it meets when it generates
+            with torch.no_grad():
+                own_up, own_down = self.gpt(music_in, up_in, down_in, style)            # (B, N-1, K)
+            up_in = feed_own(up_in, own_up, self_feed)
+            if down_in is not None:
+                down_in = feed_own(down_in, own_down, self_feed)
         if code_noise > 0:  # corrupted history: the beat has to come from the music
             up_in = corrupt(up_in, code_noise, self.gpt.cfg.n_codes_up)
             if down_in is not None:
                 down_in = corrupt(down_in, code_noise, self.gpt.cfg.n_codes_down)
         logits_up, logits_down = self.gpt(music_in, up_in, down_in, style)         # (B, N-1, K)
         return logits_up, logits_down, up_t, down_t
+
+
+def feed_own(codes_in: torch.Tensor, logits: torch.Tensor, p: float) -> torch.Tensor:
+    """History codes (B, T) with each entry t >= 1 replaced, with probability p, by a code drawn
+    from the model's own distribution for that chunk, `logits` (B, T, K) at step t - 1."""
+    probs = logits.float().softmax(-1)                                            # (B, T, K)
+    own = torch.multinomial(probs.flatten(0, 1), 1).view(codes_in.shape)         # (B, T): a draw for chunk t + 1
+    hit = torch.rand(codes_in.shape, device=codes_in.device) < p                  # (B, T)
+    out = codes_in.clone()
+    out[:, 1:] = torch.where(hit[:, 1:], own[:, :-1], codes_in[:, 1:])
+    return out
 
 
 def corrupt(codes: torch.Tensor, p: float, n_codes: int) -> torch.Tensor:
@@ -180,7 +197,8 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
           code_noise: float | None = None, single_step: bool | None = None,
           ablation: AblationConfig | None = None, preset_name: str | None = None,
           compile_model: bool = False, beat_input: bool = False, beat_tracker: str | None = None,
-          styles: bool = False, init=None, workers: int = 1, progress: bool = False) -> Run:
+          styles: bool = False, init=None, workers: int = 1, progress: bool = False,
+          self_feed: float | None = None) -> Run:
     rt = L.setup_runtime(device)
     vqvae, vq_cfg = stage1(vqvae_run, ablation, preset_name, rt.device)
     if lookahead not in (0, 1):
@@ -189,10 +207,11 @@ def build(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None = Non
         raise MidgetError(f"--beat-tracker must be one of {', '.join(BEAT_TRACKERS)}, got {beat_tracker!r}")
     cfg = stage2_config(vq_cfg, preset(vq_cfg.preset), lookahead, beat_input, beat_tracker)
     tc = L.dataclass_replace(cfg.gpt_train, steps=steps, batch=batch, seed=seed,
-                             beat_align_weight=beat_weight, code_noise=code_noise, single_step=single_step)
+                             beat_align_weight=beat_weight, code_noise=code_noise, single_step=single_step,
+                             self_feed=self_feed)
     cfg = dataclasses.replace(cfg, gpt_train=tc)
-    if vqvae is None and tc.code_noise > 0:
-        raise MidgetError("--code-noise replaces history codes; without a VQ-VAE there are none")
+    if vqvae is None and (tc.code_noise > 0 or tc.self_feed > 0):
+        raise MidgetError("--code-noise and --self-feed replace history codes; without a VQ-VAE there are none")
     out = Path(out)
     ckpt = L.check_run_start(out, resume, tc.batch, rt)
 
@@ -305,8 +324,8 @@ def batch_loss(run: Run, raw: torch.Tensor, feats: torch.Tensor, beats: torch.Te
         return regression_loss(run, raw, feats, beats, model, beat_in, style)
     with torch.no_grad():
         up, down = vq.encode(vq.normalisation.apply(W.raw_to_features(raw)))       # (B, N); down None: one stream
-    noise = tc.code_noise if model is None else 0.0  # validation sees clean history
-    logits_up, logits_down, up_t, down_t = (model or run.step_model)(feats, up, down, noise, beat_in, style)
+    noise, own = (tc.code_noise, tc.self_feed) if model is None else (0.0, 0.0)  # validation sees clean history
+    logits_up, logits_down, up_t, down_t = (model or run.step_model)(feats, up, down, noise, beat_in, style, own)
     last = slice(-1, None) if tc.single_step else slice(None)  # single_step: one target per window
     ce_up = F.cross_entropy(logits_up[:, last].flatten(0, 1).float(), up_t[:, last].flatten())
     total = ce_up
@@ -483,7 +502,8 @@ def train_gpt(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None =
               code_noise: float | None = None, progress: bool = True, single_step: bool | None = None,
               ablation: AblationConfig | None = None, preset_name: str | None = None,
               compile_model: bool = False, beat_input: bool = False, beat_tracker: str | None = None,
-              styles: bool = False, init=None, time_limit: float | None = None, workers: int = 1) -> dict:
+              styles: bool = False, init=None, time_limit: float | None = None, workers: int = 1,
+              self_feed: float | None = None) -> dict:
     """Train (or resume) stage 2; returns the last validation metrics and the bundle path.
 
     `ablation` sets the model-structure switches (default: those of the VQ-VAE run); with
@@ -494,11 +514,12 @@ def train_gpt(vqvae_run, data: str, out, lookahead: int = 0, steps: int | None =
     `styles`: a style embedding per corpus style (module docstring); `init`: a bundle (name
     or path) whose extractor, GPT and feature statistics the run starts from (fine-tuning);
     `time_limit` (minutes of the loop) makes the step it ends at the last (`L.Deadline`);
-    `workers`: processes that analyse the corpus's music first (`P.analyse_music`).
+    `workers`: processes that analyse the corpus's music first (`P.analyse_music`); `self_feed`: the
+    share of history codes taken from the model's own draws (`feed_own`).
     """
     run = build(vqvae_run, data, out, lookahead, steps, batch, device, resume, cache_dir, augment,
                 seed, beat_weight, code_noise, single_step, ablation, preset_name, compile_model,
-                beat_input, beat_tracker, styles, init, workers, progress)
+                beat_input, beat_tracker, styles, init, workers, progress, self_feed=self_feed)
     try:
         metrics = loop(run, progress, time_limit=time_limit)
         bundle = export(run, metrics)
