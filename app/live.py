@@ -54,6 +54,10 @@ class LiveOptions:
     window_nice: int = 5           # that process's CPU priority below the show's (os.nice)
     gl_threads: int | None = None  # Mesa llvmpipe's rasteriser threads there (None: Mesa's default)
     yield_to_steps: bool = True    # hold a frame back that would be drawn while a step runs
+    avatar: str | None = None      # a .vrm/.glb/.gltf the dancers are drawn as (midget/avatar.py)
+    bone_map: str | None = None    # its humanoid bone map, for a plain glTF of unknown names
+    vmc_rest: str | None = None    # what VMC rotations are relative to: tpose, smpl or avatar
+                                   # (None: the avatar's bind pose with an avatar, else tpose; app/vmc.py)
 
 
 RECORDINGS = "recordings"          # where `r` puts sessions when --record is not given
@@ -80,6 +84,22 @@ class _Loader:
             self.done.set()
 
 
+def vmc_rest(opts: LiveOptions):
+    """What the show's VMC rotations are relative to (app/vmc.py): the avatar's bind pose when
+    the show draws one (or `vmc_rest` says "avatar"), else the exact T-pose, or SMPL's rest."""
+    from app.vmc import REST_SMPL, REST_TPOSE
+
+    rest = opts.vmc_rest or ("avatar" if opts.avatar else REST_TPOSE)
+    if rest == "avatar":
+        if not opts.avatar:
+            raise MidgetError("--vmc-rest avatar needs --avatar FILE")
+        from midget.avatar import load_avatar
+        return load_avatar(opts.avatar, opts.bone_map).rest
+    if rest not in (REST_TPOSE, REST_SMPL):
+        raise MidgetError(f"--vmc-rest {rest!r}: expected tpose, smpl or avatar")
+    return rest
+
+
 class LiveApp:
     """`source`: an already opened source (default: `opts.input`, reopened if it goes away)."""
 
@@ -94,7 +114,7 @@ class LiveApp:
         self.senders = []
         if opts.vmc:
             from app.vmc import VMCSender
-            self.senders.append(("vmc", VMCSender(opts.vmc)))
+            self.senders.append(("vmc", VMCSender(opts.vmc, rest=vmc_rest(opts))))
         if opts.osc:
             from app.vmc import OSCSender
             self.senders.append(("osc", OSCSender(opts.osc)))
@@ -302,9 +322,9 @@ class LiveApp:
         if o.window_process:
             return WindowProcess(o.width, o.height, on_key=self.on_key, palette=o.palette,
                                  fullscreen=o.fullscreen, fps=o.fps, nice=o.window_nice,
-                                 gl_threads=o.gl_threads)
+                                 gl_threads=o.gl_threads, avatar=o.avatar, bone_map=o.bone_map)
         return Window(o.width, o.height, on_key=self.on_key, palette=o.palette, fullscreen=o.fullscreen,
-                      fps=o.fps)
+                      fps=o.fps, avatar=o.avatar, bone_map=o.bone_map)
 
     def run(self, until_s: float | None = None) -> int:
         """The show: frames until the window closes, a file source has played out, or the
@@ -334,7 +354,7 @@ class LiveApp:
             shown = [] if poses is None else list(poses)
             if shown:
                 self.send(shown, rotations)
-            if not win.frame(shown, hud=self.hud(self.recording)):
+            if not win.frame(shown, hud=self.hud(self.recording), rotations=rotations if shown else None):
                 return
             self.frame_times.append(time.perf_counter())
             self._draw_s.append(win.draw_s)

@@ -259,8 +259,9 @@ class Recorder:
     """
 
     def __init__(self, directory, engine, settings: dict | None = None, say: Say = print,
-                 realtime: bool = True, video: bool = False, video_size=(1280, 720)):
+                 realtime: bool = True, video: bool = False, video_size=(1280, 720), avatar=None):
         self.dir = Path(directory)
+        self.avatar = avatar      # a midget.avatar.Avatar the video draws the dancers as (None: skeletons)
         self.engine = engine
         self.settings = dict(settings or {})
         self.say = say
@@ -382,7 +383,8 @@ class Recorder:
         if self.error:  # stopped by an error raised in on_chunk
             return
         try:
-            self.outputs = build_outputs(self.dir, video=self.video, size=self.video_size, note=self.note)
+            self.outputs = build_outputs(self.dir, video=self.video, size=self.video_size, note=self.note,
+                                         avatar=self.avatar)
             if self.style_changes:
                 _set_manifest(self.dir, style_changes=self.style_changes)
         except MidgetError as exc:
@@ -486,7 +488,7 @@ def frames_on_grid(chunk: np.ndarray, joints: np.ndarray, first_frame: int, fram
 
 
 def build_outputs(directory, video: bool = False, size=(1280, 720), progress: bool = False,
-                  note: str = "") -> dict:
+                  note: str = "", avatar=None) -> dict:
     """session.npz, dancer_K.bvh (and session.mp4) from a session's streams: finalise = recover.
     A rigged model's rotations go into the npz (``rotations``, beside ``joints``) and are the
     BVH's rotations; without them the BVH is IK of the joints.
@@ -494,6 +496,7 @@ def build_outputs(directory, video: bool = False, size=(1280, 720), progress: bo
     The dance covers the recorded audio (the frames a crash cut short are not invented):
     `frames` = the lesser of the audio's length and the last recorded chunk. `note` says
     in the manifest's result why the recording ended early (interrupted, disk full).
+    `avatar` (a midget.avatar.Avatar): the video draws the dancers as it.
     """
     from midget.export import save_motion
     from midget.motion import Motion
@@ -536,7 +539,7 @@ def build_outputs(directory, video: bool = False, size=(1280, 720), progress: bo
     if video:
         from app.video import render_video
         paths.append(render_video(joints, d / VIDEO, audio_path=d / AUDIO, size=size,
-                                  fps=lay.fps, progress=progress)["path"])
+                                  fps=lay.fps, progress=progress, rotations=rotations, avatar=avatar)["path"])
     result = {"frames": frames, "seconds": frames / lay.fps, "chunks": int(len(s.chunk)),
               **({"note": note} if note else {}),
               "audio_seconds": s.audio_samples / lay.samplerate, "outputs": paths}

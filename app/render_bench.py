@@ -16,7 +16,7 @@ import numpy as np
 
 from app.hud import HudState
 from app.renderer import Renderer
-from midget.skeleton import NUM_JOINTS, fk_np
+from midget.skeleton import NUM_JOINTS, fk_np, ik_np
 
 
 def demo_motion(frames: int = 120, fps: float = 60.0) -> np.ndarray:
@@ -38,7 +38,7 @@ def demo_motion(frames: int = 120, fps: float = 60.0) -> np.ndarray:
 
 
 def bench_render(seconds: float = 2.0, width: int = 1280, height: int = 720,
-                 dancer_counts: Sequence[int] = (1, 4), samples: int = 0) -> dict[int, dict[str, float]]:
+                 dancer_counts: Sequence[int] = (1, 4), samples: int = 0, avatar=None) -> dict[int, dict[str, float]]:
     """Print and return headless frames per second for each dancer count.
 
     "preview" draws a frame with the HUD and waits for the GPU (glFinish), as a
@@ -46,17 +46,21 @@ def bench_render(seconds: float = 2.0, width: int = 1280, height: int = 720,
     the way video export does (RGBA into a preallocated buffer, `read_rgba_into`).
     "cpu_ms" is the process CPU time (all threads, so Mesa's llvmpipe rasteriser
     too) per preview frame: on a shared machine it says what a frame costs when
-    wall-clock fps are held down by other load.
+    wall-clock fps are held down by other load. With `avatar` (a midget.avatar.Avatar) the
+    dancers are that avatar, posed from the demo dance's rotations (as a rigged model gives
+    them) on the CPU and skinned on the GPU.
     """
     motion = demo_motion()
-    renderer = Renderer.headless(width, height, samples=samples)
+    rotations = ik_np(motion.astype("f8"))[0] if avatar is not None else None       # (T, 24, 3, 3)
+    renderer = Renderer.headless(width, height, samples=samples, avatar=avatar)
     renderer.camera.frame_row(max(dancer_counts), renderer.palette.spacing, width / height)
-    print(f"render {width}x{height}, {renderer.ctx.info['GL_RENDERER']}, samples={samples}")
+    drawn = "skeleton" if avatar is None else f"avatar {avatar.name} ({avatar.triangles} triangles)"
+    print(f"render {width}x{height}, {renderer.ctx.info['GL_RENDERER']}, samples={samples}, {drawn}")
     results: dict[int, dict[str, float]] = {}
     try:
         for n in dancer_counts:
-            preview, cpu_ms = _frames_per_second(renderer, motion, n, seconds / 2, False)
-            readback, _ = _frames_per_second(renderer, motion, n, seconds / 2, True)
+            preview, cpu_ms = _frames_per_second(renderer, motion, n, seconds / 2, False, rotations)
+            readback, _ = _frames_per_second(renderer, motion, n, seconds / 2, True, rotations)
             results[n] = {"preview": preview, "readback": readback, "cpu_ms": cpu_ms}
             print(f"  {n} dancer{'s' if n > 1 else ' '}: {preview:7.1f} fps preview "
                   f"({cpu_ms:.1f} ms CPU/frame), {readback:7.1f} fps with read-back")
@@ -66,18 +70,21 @@ def bench_render(seconds: float = 2.0, width: int = 1280, height: int = 720,
 
 
 def _frames_per_second(renderer: Renderer, motion: np.ndarray, n: int, seconds: float,
-                       readback: bool) -> tuple[float, float]:
+                       readback: bool, rotations=None) -> tuple[float, float]:
     """(frames per second, process CPU ms per frame) over about `seconds`."""
     hud = HudState(bpm=120.0, latency_ms=20.0, load=0.3, dancers=n, temperature=1.0)
     frame = bytearray(renderer.width * renderer.height * 4)
+    def rot(frames):
+        return None if rotations is None else [rotations[k] for k in frames]
+
     for i in range(3):  # warm up: Mesa compiles shader variants on first use
-        renderer.draw([motion[i]] * n, hud=hud)
+        renderer.draw([motion[i]] * n, hud=hud, rotations=rot([i] * n))
     renderer.ctx.finish()
     frames, start, cpu_start = 0, time.perf_counter(), time.process_time()
     while True:
-        poses = [motion[(frames + 17 * i) % len(motion)] for i in range(n)]
+        picked = [(frames + 17 * i) % len(motion) for i in range(n)]
         hud.beat_flash = (frames % 30) / 30.0
-        renderer.draw(poses, hud=hud)
+        renderer.draw([motion[k] for k in picked], hud=hud, rotations=rot(picked))
         if readback:
             renderer.read_rgba_into(frame)
         else:

@@ -7,10 +7,11 @@ through EGL (`Renderer.headless`), so the preview and video export share every
 line of drawing code.
 
 The dancers themselves are drawn by a `SkeletonDrawer` (bones as instanced
-cylinders, joints as instanced spheres) that `Renderer.draw` calls between the
-floor and the HUD; the composition around it (camera, floor, grid, shadows, HUD)
-does not depend on how a dancer looks, and the blob shadows follow the placed
-joints (`shadow_casters`).
+cylinders, joints as instanced spheres) or, given an avatar, an `app.avatar.AvatarDrawer`
+(the avatar's skinned mesh posed from the dancer's pose), that `Renderer.draw` calls
+between the floor and the HUD; the composition around it (camera, floor, grid, shadows,
+HUD) does not depend on how a dancer looks, and the blob shadows follow the joints the
+drawer returns (`shadow_casters`).
 
 Coordinates: poses are (24, 3) SMPL joints in metres, y-up. The renderer places
 dancer i at an x offset (side by side, `Palette.spacing` apart unless the caller
@@ -43,6 +44,7 @@ from typing import Sequence
 import moderngl
 import numpy as np
 
+from app.avatar import AvatarDrawer
 from app.hud import HudRenderer, HudState
 from midget.errors import MidgetError
 from midget.skeleton import NUM_JOINTS, PARENTS
@@ -63,6 +65,7 @@ PROGRAMS = {
     "shadow": ("shadow.vert", "shadow.frag"),
     "shade": ("shade.vert", "shade.frag"),
     "hud": ("hud.vert", "hud.frag"),
+    "avatar": ("avatar.vert", "avatar.frag"),
 }
 SHADER_FILES = tuple(sorted({f for pair in PROGRAMS.values() for f in pair}))
 
@@ -381,9 +384,11 @@ class SkeletonDrawer:
 
     This is the part of a frame that depends on how a dancer looks; `Renderer.draw` composes
     the rest around it. What it asks of a way of drawing dancers: `update(placed, colors,
-    palette)` with the frame's joints as `Renderer.place` returns them and one RGB per
-    dancer, then `draw(view, proj)` into the bound framebuffer, after the floor and its
-    shadows and before the HUD, setting (and resetting) its own depth test and culling.
+    palette, rotations, origins)` with the frame's joints as `Renderer.place` returns them,
+    one RGB per dancer, their local rotations (None: joints only) and the points on the floor
+    they are placed around, returning the joints the shadows follow; then `draw(view, proj)`
+    into the bound framebuffer, after the floor and its shadows and before the HUD, setting
+    (and resetting) its own depth test and culling. `app.avatar.AvatarDrawer` is the other.
     """
 
     def __init__(self, ctx: moderngl.Context, programs: dict[str, moderngl.Program]):
@@ -416,8 +421,10 @@ class SkeletonDrawer:
                          (self._joint_buf, JOINT_FMT, "in_center", "in_radius", "in_color")],
             index_buffer=self._sph[1])
 
-    def update(self, placed: list[np.ndarray], colors, palette: Palette) -> None:
-        """This frame's dancers: placed joints (24, 3) each and one RGB each."""
+    def update(self, placed: list[np.ndarray], colors, palette: Palette, rotations=None,
+               origins=None) -> list[np.ndarray]:
+        """This frame's dancers: placed joints (24, 3) each and one RGB each (rotations and
+        origins do not change a skeleton); returns `placed`."""
         n = len(placed)
         self._reserve(n)
         radii = joint_radii(palette)
@@ -432,6 +439,11 @@ class SkeletonDrawer:
         if n:
             self._bone_buf.write(np.concatenate(bones).astype("f4").tobytes())
             self._joint_buf.write(np.concatenate(joints).astype("f4").tobytes())
+        return placed
+
+    def release(self) -> None:
+        for obj in (self._bone_vao, self._joint_vao, self._bone_buf, self._joint_buf, *self._cyl, *self._sph):
+            obj.release()
 
     def draw(self, view: np.ndarray, proj: np.ndarray) -> None:
         """The bones and joints, lit from `LIGHT_DIR`, depth-tested, back faces culled."""
@@ -456,11 +468,12 @@ class SkeletonDrawer:
 
 class Renderer:
     """Composes a frame into a framebuffer of a moderngl context: the camera, the floor and
-    its grid, the dancers' shadows, the dancers (`dancer_drawer`, a `SkeletonDrawer`) and
-    the HUD."""
+    its grid, the dancers' shadows, the dancers (`dancer_drawer`: a `SkeletonDrawer`, or with
+    `avatar` (a `midget.avatar.Avatar`) an `AvatarDrawer`) and the HUD."""
 
     def __init__(self, ctx: moderngl.Context, size: tuple[int, int], palette: Palette | None = None,
-                 camera: Camera | None = None, framebuffer: moderngl.Framebuffer | None = None):
+                 camera: Camera | None = None, framebuffer: moderngl.Framebuffer | None = None,
+                 avatar=None):
         self.ctx = ctx
         self.palette = palette or Palette()
         self.camera = camera or Camera()
@@ -478,7 +491,8 @@ class Renderer:
         self._build_static()
         self._make_light_target()
         self._reserve_shadows(4 * (len(BONES) + 2))
-        self.dancer_drawer = SkeletonDrawer(ctx, self.programs)
+        self.dancer_drawer = (SkeletonDrawer(ctx, self.programs) if avatar is None
+                              else AvatarDrawer(ctx, self.programs, avatar, LIGHT_DIR))
 
     # -------------------------------------------------------------- setup
 
@@ -519,7 +533,7 @@ class Renderer:
 
     @classmethod
     def headless(cls, width: int, height: int, palette: Palette | None = None,
-                 camera: Camera | None = None, samples: int = 0) -> "Renderer":
+                 camera: Camera | None = None, samples: int = 0, avatar=None) -> "Renderer":
         """A renderer on an offscreen EGL context (no display needed); read frames with `read_rgb`."""
         try:
             ctx = moderngl.create_standalone_context(backend="egl", require=330)
@@ -527,7 +541,7 @@ class Renderer:
             msg = " ".join(str(exc).split()) or type(exc).__name__
             raise MidgetError(f"OpenGL through EGL is not available ({msg}); "
                               "install Mesa's EGL (Debian: libegl1 libegl-mesa0 libgl1-mesa-dri)") from None
-        renderer = cls(ctx, (width, height), palette, camera, framebuffer=None)
+        renderer = cls(ctx, (width, height), palette, camera, framebuffer=None, avatar=avatar)
         renderer._owns_context = True
         renderer._samples = samples
         renderer._make_offscreen(width, height)
@@ -623,16 +637,24 @@ class Renderer:
     # -------------------------------------------------------------- drawing
 
     def draw(self, poses: Sequence[np.ndarray], colors=None, hud: HudState | None = None,
-             offsets: Sequence[float] | None = None) -> list[np.ndarray]:
+             offsets: Sequence[float] | None = None, rotations=None) -> list[np.ndarray]:
         """Draw one frame of `poses` into this renderer's framebuffer; returns `place(poses)`.
+        `rotations`: the poses' local rotations (N, 24, 3, 3) from a rigged model, or None
+        (an avatar is then posed through IK of the joints; a skeleton needs none).
 
         Passes: the shadows' light into the half-resolution light target, then into
         the frame the floor, its grid lines, the shadows multiplied over both, the
         dancers (`dancer_drawer`) and the HUD.
         """
+        if offsets is None:
+            offsets = dancer_offsets(len(poses), self.palette.spacing)
         placed = self.place(poses, offsets)
-        self.dancer_drawer.update(placed, self.dancer_colors(len(placed), colors), self.palette)
-        self._cast_shadows(placed)
+        if rotations is not None and len(rotations) != len(placed):
+            raise MidgetError(f"{len(rotations)} rotation sets given for {len(placed)} dancers")
+        origins = [(float(off), 0.0, 0.0) for off in offsets]
+        casters = self.dancer_drawer.update(placed, self.dancer_colors(len(placed), colors), self.palette,
+                                            rotations=rotations, origins=origins)
+        self._cast_shadows(casters)
         cam = self.camera
         view, proj = cam.view(), cam.projection(self.width / self.height)
         view_proj = _mat(proj @ view)
@@ -741,6 +763,7 @@ class Renderer:
     def release(self) -> None:
         """Free the GL objects (and the context when this renderer created it)."""
         self.hud.release()
+        self.dancer_drawer.release()
         if self._owns_context:
             self.ctx.release()
             _release_egl_thread()

@@ -134,10 +134,11 @@ def follow_path(roots_xz: np.ndarray, fps: float, sigma_s: float = FOLLOW_SIGMA_
     return gaussian_filter1d(path, sigma, axis=0, mode="nearest")
 
 
-def camera_targets(dancers: np.ndarray, fps: float, spacing: float) -> np.ndarray:
-    """(T, 2) camera target xz for dancers (N, T, 24, 3) laid out side by side."""
+def camera_targets(dancers: np.ndarray, fps: float, spacing: float, scale: float = 1.0) -> np.ndarray:
+    """(T, 2) camera target xz for dancers (N, T, 24, 3) laid out side by side; `scale`: the
+    avatar's size against the dancer's (its path is scaled about its place in the row)."""
     offsets = dancer_offsets(dancers.shape[0], spacing)
-    roots = dancers[:, :, 0, [0, 2]] + np.stack([offsets, np.zeros_like(offsets)], -1)[:, None]
+    roots = scale * dancers[:, :, 0, [0, 2]] + np.stack([offsets, np.zeros_like(offsets)], -1)[:, None]
     return follow_path(roots.mean(0), fps)
 
 
@@ -244,7 +245,8 @@ def _hud_at(hud: HudSource, frame: int) -> HudState | None:
 
 def render_video(joints, out_path, audio_path=None, size: Sequence[int] = (1280, 720),
                  fps: float = 60.0, colors=None, palette: Palette | None = None, progress: bool = True,
-                 hud: HudSource = None, preset: str = "ultrafast", crf: int = 20) -> dict:
+                 hud: HudSource = None, preset: str = "ultrafast", crf: int = 20, rotations=None,
+                 avatar=None) -> dict:
     """Render joints to an H.264 video at `out_path`, with the song when `audio_path` is given.
 
     joints: (T, 24, 3) or (N, T, 24, 3) metres, y-up, one frame per video frame at
@@ -254,10 +256,19 @@ def render_video(joints, out_path, audio_path=None, size: Sequence[int] = (1280,
     video's length; a shorter song just ends early. preset / crf: x264's speed preset
     and quality (lower is better); "ultrafast" is the cheapest (about 10 ms of CPU
     per 1280x720 frame on a 2-core machine), "veryfast" makes files about 4x smaller
-    for about twice the encoding time. Returns {"path", "frames", "duration", "wall_s"}.
+    for about twice the encoding time. avatar: a `midget.avatar.Avatar` the dancers are drawn
+    as (posed from `rotations`, (T, 24, 3, 3) or (N, T, 24, 3, 3), a rigged model's, else
+    through IK of the joints). Returns {"path", "frames", "duration", "wall_s"}.
     """
     out = Path(out_path)
     dancers = as_dancers(joints)
+    rot = None
+    if rotations is not None:
+        rot = np.asarray(rotations, dtype=np.float32)
+        rot = rot[None] if rot.ndim == 4 else rot
+        if rot.shape != dancers.shape[:3] + (3, 3):
+            raise MidgetError(f"{out}: rotations have shape {np.shape(rotations)}, expected "
+                              f"{dancers.shape[1:3] + (3, 3)} or {dancers.shape[:3] + (3, 3)}")
     w, h = check_size(size, out)
     if not (np.isfinite(fps) and 0 < fps <= 1000):
         raise MidgetError(f"{out}: fps must be in (0, 1000], got {fps}")
@@ -275,13 +286,13 @@ def render_video(joints, out_path, audio_path=None, size: Sequence[int] = (1280,
     start = time.perf_counter()
     pipe = None
     try:
-        with Renderer.headless(w, h, palette=palette) as renderer:
+        with Renderer.headless(w, h, palette=palette, avatar=avatar) as renderer:
             colors = renderer.dancer_colors(n, colors)
             renderer.camera.frame_row(n, palette.spacing, w / h)
-            targets = camera_targets(dancers, fps, palette.spacing)
+            targets = camera_targets(dancers, fps, palette.spacing, 1.0 if avatar is None else avatar.rest.scale)
             pipe = FramePipe(_encode_command(part, (w, h), fps, audio, duration, preset, crf),
                              w * h * 4, out)
-            _render_frames(renderer, pipe, dancers, targets, colors, hud, progress, out.name)
+            _render_frames(renderer, pipe, dancers, targets, colors, hud, progress, out.name, rot)
         pipe.finish()
         os.replace(part, out)
     except BaseException:
@@ -297,7 +308,7 @@ def render_video(joints, out_path, audio_path=None, size: Sequence[int] = (1280,
 
 
 def _render_frames(renderer: Renderer, pipe: FramePipe, dancers: np.ndarray, targets: np.ndarray,
-                   colors, hud: HudSource, progress: bool, name: str) -> None:
+                   colors, hud: HudSource, progress: bool, name: str, rotations=None) -> None:
     from tqdm import tqdm
 
     n, frames = dancers.shape[:2]
@@ -305,7 +316,8 @@ def _render_frames(renderer: Renderer, pipe: FramePipe, dancers: np.ndarray, tar
     with tqdm(total=frames, unit="frame", desc=name, disable=not progress, leave=False) as bar:
         for t in range(frames):
             cam.target = (float(targets[t, 0]), CAMERA_HEIGHT, float(targets[t, 1]))
-            renderer.draw([dancers[i, t] for i in range(n)], colors, _hud_at(hud, t))
+            renderer.draw([dancers[i, t] for i in range(n)], colors, _hud_at(hud, t),
+                          rotations=None if rotations is None else rotations[:, t])
             buf = pipe.buffer()
             renderer.read_rgba_into(buf)
             pipe.submit(buf)

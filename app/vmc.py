@@ -2,40 +2,48 @@
 
 VMC (OSC over UDP, facts.md §6): one bundle per rendered frame holding
 ``/VMC/Ext/T (time)``, ``/VMC/Ext/OK (1)``, ``/VMC/Ext/Root/Pos ("root", p, q)`` and
-``/VMC/Ext/Bone/Pos (bone, p, q)`` for ``Hips`` and every other mapped bone, with Unity
+``/VMC/Ext/Bone/Pos (bone, p, q)`` for ``Hips`` and every other bone of the layout, with Unity
 HumanBodyBones names, laid out the way VirtualMotionCapture sends them and EVMC4U applies
 them (the root's pose to the avatar's root transform, whose origin is at its feet; each
 bone's pose as that bone's local position and rotation):
 
 - Root: position = the dancer's origin on the floor, the pelvis's horizontal position at
   the floor's height; the floor (``floor``, default y = 0, where the project's poses stand:
-  a planted toe joint rests on it) is sent as the receiver's y = 0. Rotation = identity. The body's rotation travels with ``Hips``,
-  as VirtualMotionCapture's does, so a receiver told to ignore the root's rotation still
-  turns the dancer, and one told to ignore the root's position dances it in place.
+  a planted toe joint rests on it) is sent as the receiver's y = 0. Rotation = identity. The
+  body's rotation travels with ``Hips``, as VirtualMotionCapture's does, so a receiver told to
+  ignore the root's rotation still turns the dancer, and one told to ignore the root's
+  position dances it in place.
 - Hips: local position = the pelvis above that origin (0, pelvis height - floor, 0);
-  local rotation = the pelvis's world rotation.
-- Every other bone: local position = its SMPL rest offset from its parent, local rotation
-  = its rotation relative to its parent.
+  local rotation = the hips' world rotation.
+- Every other bone: local position = its offset from its parent at rest, local rotation =
+  its rotation relative to its parent.
+
+Rest (`rest`), what the rotations are relative to:
+- ``"tpose"`` (the default): the exact humanoid T-pose (midget/humanoid.py), the identity of a
+  normalised humanoid (VRM, Unity's HumanBodyBones): on such an avatar every bone points
+  along the dancer's (limbs and torso along their bones, hips along the hip line, feet along
+  their soles), with the dancer's twist. The bones are `humanoid.VMC_DEFAULT`'s (no
+  UpperChest: a receiver drops a bone its avatar lacks, and most avatars have none; its turn
+  goes to the chest and neck instead); positions are that T-pose's with SMPL's bone lengths,
+  the hips at the dancer's height (a receiver scales them to its avatar's legs).
+- an avatar's bind pose (`midget.humanoid.AvatarRest`, what ``--avatar FILE`` loads): the
+  rotations that put that avatar's own bind pose onto the dancer's bone directions (its bind
+  pose is rarely the exact T-pose: Godette's arms hang 4 degrees, its legs splay 10), for
+  its bones, with its bind offsets, and the root's path and hips height scaled to its legs
+  (`AvatarRest.scale`), so its planted feet stay on the floor: the preview's pose, exactly.
+- ``"smpl"``: relative to SMPL's rest pose, SMPL's 22 bones and offsets: for a receiver
+  whose avatar is SMPL's own skeleton (an SMPL rig in Blender through VMC4B).
 
 Rotations: a rigged model (`vqvae.pose = "rotations"`) gives its own local rotations with
-its joints (the joints are their forward kinematics): those are sent as they are, twist and
-leaf rotations (head, wrists, feet) included, with no IK. A "joints" model's joints go
-through the project's IK (no twist; a leaf gets its parent's orientation). Both are local
-rotations relative to SMPL's rest pose, the pelvis's being its world rotation, so both take
-the conversions below.
+its joints (the joints are their forward kinematics): twist and leaf rotations (head, wrists,
+feet) come from them. A "joints" model's joints go through the project's IK (no twist; a
+leaf gets its parent's orientation).
 
-Rest pose: a bone's rotation is relative to SMPL's rest pose (every local rotation the
-identity), which is what a humanoid's normalised rig has at its T-pose (arms straight out
-along x, legs straight down). SMPL's rest is a T-pose but not an exact one: against the
-humanoid's, the upper arms point 6-8 degrees lower and further back, the forearms 2-3
-degrees, the clavicles 22-23 degrees, the thighs 6.5 and shins 5.4 degrees off vertical,
-the spine's segments zig-zag about the vertical (pelvis to spine1 17 degrees back, to
-spine2 11 forward, spine3 to neck 10 back), the neck-to-head bone leans 30 degrees forward
-and the feet point forward and 29-31 degrees down. On an avatar whose T-pose is the exact one, each bone lands that far
-from the sent pose's direction; with SMPL's offsets as the avatar's bones (`humanoid` in
-tests/test_vmc.py plays such a receiver) the sent pose is reproduced exactly.
-
-Unity is left-handed y-up: positions go out as (x, y, -z) and quaternions as (-x, -y, z, w).
+Frame: Unity is left-handed, +Y up, +Z forward, +X right, and a humanoid avatar at rest faces
++Z with its left hand at -X. SMPL's right-handed frame faces +z with its left side at +x, so
+the conversion is the x reflection: positions (x, y, z) -> (-x, y, z), quaternions (w, x, y,
+z) -> Unity's (x, -y, -z, w). (A z reflection would keep the dancer's left at +X and turn it
+to face -Z: on a receiver that takes bone positions, its legs would swap sides.)
 
 Plain OSC (for TouchDesigner, Resolume and similar patches), one bundle per frame:
 - ``/midget/dancer/{k}/joints`` 72 floats: the 24 SMPL joints' x y z, metres, y-up
@@ -56,6 +64,7 @@ import torch
 from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
 from pythonosc.osc_message_builder import OscMessageBuilder
 
+from midget import humanoid as hu
 from midget import skeleton as sk
 from midget.errors import MidgetError
 
@@ -63,7 +72,7 @@ DEFAULT_VMC = "127.0.0.1:39539"
 FLOOR_Y = 0.0                      # the floor the project's poses stand on (metres, y-up)
 IDENTITY_UNITY = (0.0, 0.0, 0.0, 1.0)
 
-# SMPL joint -> Unity HumanBodyBones (the SMPL hand joints 22/23 have no humanoid bone)
+# SMPL joint -> Unity HumanBodyBones (the SMPL hand joints 22/23 have no humanoid bone): rest "smpl"
 SMPL_TO_UNITY = {
     "pelvis": "Hips", "spine1": "Spine", "spine2": "Chest", "spine3": "UpperChest",
     "neck": "Neck", "head": "Head",
@@ -105,39 +114,63 @@ def parse_address(spec: str, default_port: int) -> tuple[str, int]:
 
 
 def to_unity_position(p: np.ndarray) -> np.ndarray:
-    return np.stack([p[..., 0], p[..., 1], -p[..., 2]], -1)
+    """SMPL's right-handed frame (facing +z, left at +x) -> Unity's (facing +Z, left at -X)."""
+    p = np.asarray(p)
+    return np.stack([-p[..., 0], p[..., 1], p[..., 2]], -1)
 
 
 def to_unity_quat(q_wxyz: np.ndarray) -> np.ndarray:
-    """(w, x, y, z) right-handed -> Unity's (x, y, z, w) left-handed: (-x, -y, z, w)."""
-    w, x, y, z = np.moveaxis(q_wxyz, -1, 0)
-    return np.stack([-x, -y, z, w], -1)
+    """(w, x, y, z) right-handed -> Unity's (x, y, z, w) left-handed, through the x
+    reflection: (x, -y, -z, w)."""
+    w, x, y, z = np.moveaxis(np.asarray(q_wxyz), -1, 0)
+    return np.stack([x, -y, -z, w], -1)
 
 
-def pose_quaternions(joints: np.ndarray, rotations: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Joints (24, 3) -> (local quaternions (24, 4) wxyz, root position (3,)): of `rotations`
-    (24, 3, 3), a rigged model's own local rotations of this pose, when given; else via IK."""
-    joints = np.asarray(joints, dtype=np.float64)
+REST_TPOSE, REST_SMPL = "tpose", "smpl"
+
+
+def _check_rotations(rotations) -> np.ndarray | None:
     if rotations is None:
-        rot, root = sk.ik(torch.as_tensor(joints))                          # (24, 3, 3), (3,)
-        return sk.matrix_to_quat(rot).numpy(), root.numpy()
-    rotations = np.asarray(rotations)
+        return None
+    rotations = np.asarray(rotations, dtype=np.float64)
     if rotations.shape != (sk.NUM_JOINTS, 3, 3):
         raise MidgetError(f"VMC pose: rotations have shape {rotations.shape}, expected (24, 3, 3)")
-    quats = sk.matrix_to_quat(torch.as_tensor(rotations, dtype=torch.float64))   # (24, 4)
-    return quats.numpy(), joints[0] - sk.OFFSETS[0]
+    return rotations
 
 
-def vmc_pose(joints: np.ndarray, floor: float = FLOOR_Y,
-             rotations: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Joints (24, 3), right-handed y-up, standing on y = `floor` (and, from a rigged model,
-    their local rotations (24, 3, 3)) -> (root position (3,), Hips local position (3,), local
-    quaternions (24, 4) wxyz with the pelvis's world rotation first), all right-handed. The
-    floor becomes the receiver's y = 0: the root is the pelvis's (x, 0, z), the hips are
-    (0, pelvis height - floor, 0) above it; the root's rotation is the identity."""
-    quats, _ = pose_quaternions(joints, rotations)
-    pelvis = np.asarray(joints, dtype=np.float64)[0]
-    return np.array([pelvis[0], 0.0, pelvis[2]]), np.array([0.0, pelvis[1] - floor, 0.0]), quats
+def vmc_pose(joints: np.ndarray, floor: float = FLOOR_Y, rotations: np.ndarray | None = None,
+             rest=REST_TPOSE) -> tuple[np.ndarray, list[tuple[str, np.ndarray, np.ndarray]]]:
+    """One frame as VMC sends it, in SMPL's right-handed frame: (the root's position (3,), the
+    bones [(Unity name, local position (3,), local rotation (3, 3))], Hips first, parents
+    before children). Joints (24, 3), right-handed y-up, standing on y = `floor`; `rotations`
+    (24, 3, 3), a rigged model's local rotations (else IK); `rest` as the module says. The
+    floor becomes the receiver's y = 0: the root is the pelvis's (x, 0, z), the hips lie
+    (0, pelvis height - floor, 0) above it (both scaled to an avatar's legs)."""
+    joints = np.asarray(joints, dtype=np.float64)
+    if joints.shape != (sk.NUM_JOINTS, 3):
+        raise MidgetError(f"VMC pose: joints have shape {joints.shape}, expected (24, 3)")
+    rotations = _check_rotations(rotations)
+    standing = joints - [0.0, floor, 0.0]
+    pelvis = standing[0]
+    if rest == REST_SMPL:
+        rot = hu.smpl_rotations(standing, rotations)                                     # (24, 3, 3)
+        bones = [("Hips", np.array([0.0, pelvis[1], 0.0]), rot[0])]
+        bones += [(name, sk.OFFSETS[j], rot[j]) for j, name in BONES]
+        return np.array([pelvis[0], 0.0, pelvis[2]]), bones
+    if rest == REST_TPOSE:
+        layout, scale = hu.VMC_DEFAULT, 1.0
+        world = hu.humanoid_world(standing, rotations, layout)                          # (B, 3, 3)
+        offsets = hu.layout_offsets(layout)
+    elif isinstance(rest, hu.AvatarRest):
+        layout, scale = rest.layout, rest.scale
+        world = hu.avatar_world(hu.humanoid_world(standing, rotations, layout), rest)   # (B, 3, 3)
+        offsets = rest.offsets()
+    else:
+        raise MidgetError(f"VMC rest {rest!r}: expected {REST_TPOSE}, {REST_SMPL} or an avatar")
+    local = hu.local_rotations(world, layout)                                            # (B, 3, 3)
+    bones = [(hu.UNITY[b], offsets[i], local[i]) for i, b in enumerate(layout.bones)]
+    bones[0] = ("Hips", np.array([0.0, scale * pelvis[1], 0.0]), local[0])
+    return np.array([scale * pelvis[0], 0.0, scale * pelvis[2]]), bones
 
 
 def _msg(address: str, *args) -> OscMessageBuilder:
@@ -169,24 +202,24 @@ class _UdpSender:
 
 class VMCSender(_UdpSender):
     """Sends one VMC bundle per frame for one dancer (layout in the module doc); `floor` is
-    the height (y, metres) the poses stand on. A frame's `rotations` (24, 3, 3), a rigged
-    model's, are sent as they are; without them the rotations come from IK of the joints."""
+    the height (y, metres) the poses stand on, `rest` what the rotations are relative to
+    ("tpose", "smpl" or an avatar's `AvatarRest`). A frame's `rotations` (24, 3, 3), a rigged
+    model's, give the twist; without them the rotations come from IK of the joints."""
 
-    def __init__(self, spec: str = DEFAULT_VMC, floor: float = FLOOR_Y):
+    def __init__(self, spec: str = DEFAULT_VMC, floor: float = FLOOR_Y, rest=REST_TPOSE):
         super().__init__(spec, 39539)
         self.floor = float(floor)
+        self.rest = rest
 
     def bundle(self, joints: np.ndarray, t: float, rotations: np.ndarray | None = None):
-        root, hips, quats = vmc_pose(joints, self.floor, rotations)
-        qu = to_unity_quat(quats)
+        root, bones = vmc_pose(joints, self.floor, rotations, self.rest)
         b = OscBundleBuilder(IMMEDIATELY)
         b.add_content(_msg("/VMC/Ext/T", float(t)))
         b.add_content(_msg("/VMC/Ext/OK", 1))
         b.add_content(_msg("/VMC/Ext/Root/Pos", "root", *map(float, to_unity_position(root)), *IDENTITY_UNITY))
-        b.add_content(_msg("/VMC/Ext/Bone/Pos", "Hips", *map(float, to_unity_position(hips)), *map(float, qu[0])))
-        for j, bone in BONES:
-            p = to_unity_position(sk.OFFSETS[j])
-            b.add_content(_msg("/VMC/Ext/Bone/Pos", bone, *map(float, p), *map(float, qu[j])))
+        quats = to_unity_quat(sk.matrix_to_quat(torch.as_tensor(np.stack([r for _, _, r in bones]))).numpy())
+        for (name, pos, _), q in zip(bones, quats):
+            b.add_content(_msg("/VMC/Ext/Bone/Pos", name, *map(float, to_unity_position(pos)), *map(float, q)))
         return b.build()
 
     def send_pose(self, joints: np.ndarray, t: float, rotations: np.ndarray | None = None) -> None:

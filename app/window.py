@@ -25,6 +25,7 @@ import numpy as np
 
 from app.hud import HudState
 from app.renderer import Camera, Palette, Renderer
+from midget.avatar import Avatar, load_avatar
 from midget.errors import MidgetError
 
 KEY_ACTIONS = {
@@ -102,7 +103,7 @@ class Window:
     def __init__(self, width: int = 1280, height: int = 720, title: str = "MIDGET live",
                  on_key: Callable[[str], None] | None = None, palette: Palette | None = None,
                  camera: Camera | None = None, vsync: bool = True, fullscreen: bool = False,
-                 samples: int = 0, fps: float = DEFAULT_FPS):
+                 samples: int = 0, fps: float = DEFAULT_FPS, avatar=None, bone_map=None):
         import glfw  # imported here: only a window opens it (not a WindowProcess's caller, not headless use)
 
         self._glfw = glfw
@@ -129,7 +130,9 @@ class Window:
         self.draw_s = 0.0                  # how long the last frame took to draw and swap
         ctx = moderngl.create_context(require=330)
         fb_w, fb_h = glfw.get_framebuffer_size(self.handle)
-        self.renderer = Renderer(ctx, (fb_w, fb_h), palette, camera, framebuffer=ctx.screen)
+        if avatar is not None and not isinstance(avatar, Avatar):   # a file: the dancers drawn as it
+            avatar = load_avatar(avatar, bone_map)
+        self.renderer = Renderer(ctx, (fb_w, fb_h), palette, camera, framebuffer=ctx.screen, avatar=avatar)
         self.on_key = on_key
         self.show_help = False
         self._windowed = (0, 0, width, height)
@@ -220,8 +223,9 @@ class Window:
     def should_close(self) -> bool:
         return bool(self._glfw.window_should_close(self.handle))
 
-    def frame(self, poses, colors=None, hud: HudState | None = None, offsets=None) -> bool:
-        """Draw and show one frame, then handle input; False once the window should close."""
+    def frame(self, poses, colors=None, hud: HudState | None = None, offsets=None, rotations=None) -> bool:
+        """Draw and show one frame, then handle input; False once the window should close.
+        `rotations`: the poses' local rotations (N, 24, 3, 3) from a rigged model, or None."""
         r = self.renderer
         if len(poses) != self._dancers:  # reframe the row when dancers come or go
             self._dancers = len(poses)
@@ -229,7 +233,7 @@ class Window:
         if hud is not None:
             hud = replace(hud, show_help=hud.show_help or self.show_help)
         start = time.perf_counter()
-        r.draw(poses, colors, hud, offsets)
+        r.draw(poses, colors, hud, offsets, rotations)
         self._glfw.swap_buffers(self.handle)
         self.draw_s = time.perf_counter() - start
         self._glfw.poll_events()
@@ -268,13 +272,15 @@ class WindowProcess:
     `FramePacer`) and answers with its input, whose key actions reach `on_key` here
     before `frame` returns. So the caller picks each pose just before it is drawn, and
     waits without holding its lock between frames. `gl_threads` sets Mesa's
-    LP_NUM_THREADS (llvmpipe's rasteriser threads; None keeps Mesa's default).
+    LP_NUM_THREADS (llvmpipe's rasteriser threads; None keeps Mesa's default). `avatar`: a
+    .vrm/.glb/.gltf file (and `bone_map`, midget.avatar.load_avatar's) the dancers are drawn
+    as, read in the window process.
     """
 
     def __init__(self, width: int = 1280, height: int = 720, title: str = "MIDGET live",
                  on_key: Callable[[str], None] | None = None, palette: Palette | None = None,
                  fullscreen: bool = False, fps: float = DEFAULT_FPS, nice: int = 0,
-                 gl_threads: int | None = None, timeout_s: float = 120.0):
+                 gl_threads: int | None = None, timeout_s: float = 120.0, avatar=None, bone_map=None):
         _require_display()
         if not fps > 0:
             raise MidgetError(f"frame rate cap must be positive, got {fps}")
@@ -282,7 +288,8 @@ class WindowProcess:
         self.timeout_s = timeout_s
         self.renderer_name = ""
         self._conn, self._proc = _start_window_process(
-            dict(width=width, height=height, title=title, palette=palette, fullscreen=fullscreen, fps=fps),
+            dict(width=width, height=height, title=title, palette=palette, fullscreen=fullscreen, fps=fps,
+                 avatar=None if avatar is None else str(avatar), bone_map=None if bone_map is None else str(bone_map)),
             {} if gl_threads is None else {"LP_NUM_THREADS": str(int(gl_threads))}, nice)
         kind, info = self._receive()
         if kind == "error":
@@ -305,13 +312,15 @@ class WindowProcess:
                 code = None
             raise MidgetError(f"the preview window process ended (exit code {code})") from None
 
-    def frame(self, poses, colors=None, hud: HudState | None = None, offsets=None) -> bool:
+    def frame(self, poses, colors=None, hud: HudState | None = None, offsets=None, rotations=None) -> bool:
         """Draw and show one frame in the window process; False once the window should close."""
         if not self._open:
             return False
         poses = [np.asarray(p, dtype=np.float32) for p in poses]
+        if rotations is not None:
+            rotations = np.asarray(rotations, dtype=np.float32)
         try:
-            self._conn.send(("frame", poses, colors, hud, offsets))
+            self._conn.send(("frame", poses, colors, hud, offsets, rotations))
         except (BrokenPipeError, ConnectionResetError, EOFError):
             self._open = False
             return False
@@ -387,9 +396,9 @@ def _window_process_main(conn, options: dict, env: dict, nice: int) -> None:
                 return                # the show is gone
             if msg[0] == "close":
                 return
-            _, poses, colors, hud, offsets = msg
+            _, poses, colors, hud, offsets, rotations = msg
             try:
-                is_open = win.frame(poses, colors, hud, offsets)
+                is_open = win.frame(poses, colors, hud, offsets, rotations)
             except MidgetError as exc:
                 conn.send(("error", str(exc)))
                 return

@@ -1,15 +1,19 @@
-"""Motion files by extension: .npz (joints + fps), .pkl (AIST++ layout), .bvh.
+"""Motion files by extension: .npz (joints + fps), .pkl (AIST++ layout), .bvh, .glb.
 
 `load_motion(path)` and `save_motion(path, motion)` are the one place the project
 reads and writes motion files; `midget convert`, generation and recording use them.
+A recording's directory reads as its ``session.npz`` (app/recorder.py writes it).
 
 - .npz: ``joints`` (T, 24, 3) float32 y-up metres, ``fps``; optional ``codes_up``,
   ``codes_down``, ``rotations`` (T, 24, 3, 3). Read without pickle.
 - .pkl: the AIST++ layout (``smpl_poses`` (T, 72), ``smpl_trans`` (T, 3) metres,
   ``smpl_scaling`` [1.0], ``smpl_loss``) at 60 fps. Written with protocol 4 so the
   reference tools read it.
-- .bvh: written as the SMPL-24 skeleton; read as SMPL when the joint names are SMPL's,
-  otherwise retargeted by name (CMU/Daz table).
+- .bvh: written as the SMPL-24 skeleton (`tpose`: its rest the exact humanoid T-pose, for
+  T-pose rigs); read as SMPL when the joint names are SMPL's, otherwise retargeted by name
+  (CMU/Daz table).
+- .glb: a glTF animation (midget/gltf.py) on SMPL's skeleton, or with `avatar` on that
+  avatar's own; read back when it is on SMPL's.
 
 The rotations written to .pkl and .bvh are the motion's own (`Motion.rotations`, a
 model that poses a skeleton: twist and leaf rotations included, no IK) when it has them
@@ -26,12 +30,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from midget import gltf
 from midget import skeleton as sk
 from midget.data import aistpp, bvh
 from midget.errors import MidgetError
 from midget.motion import Motion, resample
 
-FORMATS = (".npz", ".pkl", ".bvh")
+FORMATS = (".npz", ".pkl", ".bvh", ".glb")
+SESSION_NPZ = "session.npz"     # what a finished recording's directory holds (app/recorder.py)
 
 
 def _format(path: Path) -> str:
@@ -43,12 +49,20 @@ def _format(path: Path) -> str:
 
 def load_motion(path) -> Motion:
     path = Path(path)
+    if path.is_dir():
+        if not (path / SESSION_NPZ).is_file():
+            hint = (f"; rebuild it with `midget recover {path}`" if (path / "manifest.json").is_file()
+                    else " (not a recording's directory)")
+            raise MidgetError(f"{path}: no {SESSION_NPZ}{hint}")
+        path = path / SESSION_NPZ
     ext = _format(path)
     if not path.is_file():
         raise MidgetError(f"{path}: no such file")
     if ext == ".pkl":
         seq = aistpp.load_motion_pkl(path)
         return Motion(joints=seq.joints, fps=aistpp.FPS)
+    if ext == ".glb":
+        return gltf.load_glb(path)
     if ext == ".bvh":
         b = bvh.read_bvh(path)
         joints = bvh.smpl_joints(b) if bvh.is_smpl(b) else bvh.retarget_to_smpl(b, fps=None)
@@ -72,10 +86,15 @@ def load_motion(path) -> Motion:
     return Motion(joints=joints, fps=fps, rotations=rotations, **codes)
 
 
-def save_motion(path, motion: Motion, fps: float | None = None) -> Path:
-    """Write a motion; `fps` resamples first. Returns the path."""
+def save_motion(path, motion: Motion, fps: float | None = None, tpose: bool = False, avatar=None) -> Path:
+    """Write a motion; `fps` resamples first. `tpose`: a .bvh's rest is the exact T-pose;
+    `avatar` (a midget.avatar.Avatar): a .glb on that avatar's skeleton. Returns the path."""
     path = Path(path)
     ext = _format(path)
+    if tpose and ext != ".bvh":
+        raise MidgetError(f"{path}: a T-pose rest is a BVH option (a .glb's rest is the T-pose already)")
+    if avatar is not None and ext != ".glb":
+        raise MidgetError(f"{path}: a dance on an avatar's skeleton is written as .glb")
     joints = np.asarray(motion.joints, dtype=np.float32)
     rotations = motion.rotations            # the pose's own rotations: written as they are
     src_fps = motion.fps
@@ -105,10 +124,12 @@ def save_motion(path, motion: Motion, fps: float | None = None) -> Path:
                     "smpl_loss": np.float64(0.0)}
             with open(part, "wb") as f:
                 pickle.dump(data, f, protocol=4)
+        elif ext == ".glb":
+            gltf.save_glb(part, Motion(joints, src_fps, rotations=rotations), avatar)
         elif rotations is not None:
-            bvh.write_bvh(part, bvh.from_smpl(rotations, joints[:, 0], src_fps))
+            bvh.write_bvh(part, bvh.from_smpl(rotations, joints[:, 0], src_fps, tpose))
         else:
-            bvh.write_bvh(part, bvh.joints_to_bvh(joints, src_fps))
+            bvh.write_bvh(part, bvh.joints_to_bvh(joints, src_fps, tpose))
         os.replace(part, path)
     except OSError as exc:
         part.unlink(missing_ok=True)

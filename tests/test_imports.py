@@ -16,12 +16,13 @@ ROOMS = (
     # configs, errors, devices and the generation options: read by everything, they read nothing
     ("base", ("midget", "midget.errors", "midget.config", "midget.device", "midget.options")),
     # the skeleton, motions and their beats, the audio frontend and the beat clock on it
-    # (beatguide: its beat inputs are what training windows and sessions share)
+    # (beatguide: its beat inputs are what training windows and sessions share; humanoid: the
+    # skeleton's pose retargeted to the humanoid T-pose and onto an avatar's bind pose)
     ("body and sound", ("midget.skeleton", "midget.motion", "midget.beats", "midget.audio",
-                        "midget.beatguide")),
+                        "midget.beatguide", "midget.humanoid")),
     # corpora, training windows, motion files (export reads and writes through data's readers;
-    # the corpus importers write through it)
-    ("data", ("midget.data", "midget.export")),
+    # the corpus importers write through it; avatar reads glTF avatars, gltf writes glTF dances)
+    ("data", ("midget.data", "midget.export", "midget.avatar", "midget.gltf")),
     ("models", ("midget.models", "midget.losses")),
     # scores of dances, and where `midget eval` gets real ones (corpora, motion files)
     ("metrics", ("midget.metrics",)),

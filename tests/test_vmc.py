@@ -7,6 +7,7 @@ from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_server import BlockingOSCUDPServer
 
 from app import vmc
+from midget import humanoid as hu
 from midget import skeleton as sk
 from midget.errors import MidgetError
 from midget.options import GenerationOptions
@@ -51,12 +52,14 @@ def unity_matrix(q_unity) -> np.ndarray:
 
 
 def back(q_unity) -> np.ndarray:
-    """Unity (x, y, z, w) left-handed -> the right-handed rotation matrix it was sent from."""
+    """Unity (x, y, z, w) left-handed -> the right-handed rotation matrix it was sent from (the
+    x reflection undone: (w, x, -y, -z))."""
     x, y, z, w = q_unity
-    return sk.quat_to_matrix(torch.tensor([w, -x, -y, z], dtype=torch.float64)).numpy()
+    return sk.quat_to_matrix(torch.tensor([w, x, -y, -z], dtype=torch.float64)).numpy()
 
 
 def send_and_receive(srv, joints, t=1.25, rotations=None, **kwargs):
+    """One bundle through a real socket; `kwargs` for the sender (floor, rest)."""
     sender = vmc.VMCSender(f"127.0.0.1:{srv.server_address[1]}", **kwargs)
     th = receive_one(srv)
     sender.send_pose(joints, t=t, rotations=rotations)
@@ -65,25 +68,30 @@ def send_and_receive(srv, joints, t=1.25, rotations=None, **kwargs):
 
 
 def test_vmc_bundle_reaches_a_local_receiver(server):
+    """The default bundle: the T-pose humanoid's 21 bones (no UpperChest), in Unity's frame
+    (facing +Z, the dancer's left at -X), each rotation the T-pose retarget's."""
     srv, got = server
     joints, rot, root = known_pose()
-    sender = send_and_receive(srv, joints)
+    sender = send_and_receive(srv, joints, rotations=rot)
     addrs = [a for a, _ in got]
     assert addrs[:4] == ["/VMC/Ext/T", "/VMC/Ext/OK", "/VMC/Ext/Root/Pos", "/VMC/Ext/Bone/Pos"]
     assert got[0][1] == (1.25,) and got[1][1] == (1,)
     bones = {args[0]: args[1:] for a, args in got if a == "/VMC/Ext/Bone/Pos"}
-    assert set(bones) == {"Hips"} | {b for _, b in vmc.BONES} and len(bones) == 22
+    layout = hu.VMC_DEFAULT
+    assert set(bones) == {hu.UNITY[b] for b in layout.bones} and len(bones) == 21 and "UpperChest" not in bones
     assert all(isinstance(v, float) for args in bones.values() for v in args)
     name, *vals = got[2][1]
     assert name == "root"
-    # the root: the pelvis's horizontal position on the floor (y = 0), no rotation
-    np.testing.assert_allclose(vals, [root[0], 0.0, -root[2], 0.0, 0.0, 0.0, 1.0], atol=1e-6)
-    # the hips: the pelvis height above it, the body's whole rotation
+    # the root: the pelvis's horizontal position on the floor (y = 0), x reflected, no rotation
+    np.testing.assert_allclose(vals, [-root[0], 0.0, root[2], 0.0, 0.0, 0.0, 1.0], atol=1e-6)
+    # the hips: the pelvis height above it
     np.testing.assert_allclose(bones["Hips"][:3], [0.0, root[1], 0.0], atol=1e-6)
-    np.testing.assert_allclose(back(bones["Hips"][3:]), rot[0], atol=1e-5)
-    np.testing.assert_allclose(back(bones["LeftUpperArm"][3:]), rot[16], atol=1e-5)
-    np.testing.assert_allclose(back(bones["LeftLowerLeg"][3:]), rot[4], atol=1e-5)
-    np.testing.assert_allclose(back(bones["Head"][3:]), np.eye(3), atol=1e-5)
+    # the dancer's left leg hangs at Unity's -X (its left at rest), its feet forward at +Z
+    assert bones["LeftUpperLeg"][0] < -0.05 and bones["RightUpperLeg"][0] > 0.05
+    assert bones["LeftToes"][2] > 0.1
+    local = hu.tpose_rotations(joints, rot, layout)
+    for i, b in enumerate(layout.bones):
+        np.testing.assert_allclose(back(bones[hu.UNITY[b]][3:]), local[i], atol=1e-5)
     assert sender.sent == 1 and sender.errors == 0
 
 
@@ -92,7 +100,7 @@ POSE_TOL_M = 1e-6
 
 
 def humanoid(got, root_position=True, root_rotation=True, bone_positions=True) -> np.ndarray:
-    """Pose an avatar from received VMC messages as EVMC4U does, and return its joints.
+    """Pose an avatar from received VMC messages (rest "smpl") as EVMC4U does, and return its joints.
 
     The avatar: a humanoid whose bones are SMPL's rest offsets (in Unity coordinates) and
     whose rest pose has every local rotation the identity. Root/Pos sets the avatar root
@@ -100,7 +108,7 @@ def humanoid(got, root_position=True, root_rotation=True, bone_positions=True) -
     RootPositionSynchronize / RootRotationSynchronize allow); each Bone/Pos sets that
     bone's local rotation and, with `bone_positions` (BonePositionSynchronize), its local
     position. World transforms compose parent then local; the result goes back from
-    Unity's left-handed frame (x, y, -z). Returns (22, 3) right-handed joints in the
+    Unity's left-handed frame (the x reflection). Returns (22, 3) right-handed joints in the
     order of UNITY_NAME."""
     root = next(args for a, args in got if a == "/VMC/Ext/Root/Pos")
     bones = {args[0]: args[1:] for a, args in got if a == "/VMC/Ext/Bone/Pos"}
@@ -129,7 +137,7 @@ def test_a_receiver_poses_the_avatar_standing_on_the_floor(server):
     measured is about 3e-5 mm."""
     srv, got = server
     joints = standing_pose()
-    send_and_receive(srv, joints)
+    send_and_receive(srv, joints, rest=vmc.REST_SMPL)
     bones = {args[0]: args[1:] for a, args in got if a == "/VMC/Ext/Bone/Pos"}
     for j, name in UNITY_NAME.items():                     # the avatar's own bones were sent
         if j:
@@ -152,9 +160,47 @@ def test_a_floor_elsewhere_is_subtracted(server):
     """Poses standing on y = 0.9 with floor=0.9: the avatar's toes touch its floor."""
     srv, got = server
     joints = standing_pose() + [0.0, 0.9, 0.0]
-    send_and_receive(srv, joints, floor=0.9)
+    send_and_receive(srv, joints, floor=0.9, rest=vmc.REST_SMPL)
     posed = humanoid(got)
     np.testing.assert_allclose(posed, joints[list(UNITY_NAME)] - [0.0, 0.9, 0.0], atol=POSE_TOL_M)
+
+
+def tpose_humanoid(got) -> dict:
+    """Pose an exact-T-pose humanoid (its bones the sent local positions: the T-pose with SMPL's
+    bone lengths) from a default bundle as EVMC4U does; {bone: (world rotation, position)} in
+    SMPL's frame."""
+    root = next(args for a, args in got if a == "/VMC/Ext/Root/Pos")
+    bones = {args[0]: args[1:] for a, args in got if a == "/VMC/Ext/Bone/Pos"}
+    lay = hu.VMC_DEFAULT
+    world = {}
+    for b, p in zip(lay.bones, lay.parents):
+        pos, q = np.array(bones[hu.UNITY[b]][:3]), bones[hu.UNITY[b]][3:]
+        parent_r, parent_p = (unity_matrix(root[4:8]), np.array(root[1:4])) if p < 0 else world[lay.bones[p]]
+        world[b] = (parent_r @ unity_matrix(q), parent_p + parent_r @ pos)
+    m = np.diag([-1.0, 1.0, 1.0])
+    return {b: (m @ r @ m, vmc.to_unity_position(x)) for b, (r, x) in world.items()}
+
+
+def test_an_exact_tpose_receiver_reproduces_the_dancer(server):
+    """On a humanoid whose identity is the exact T-pose, the default bundle puts the hips and
+    legs exactly where the dancer's are (a toe on the floor), and every bone along the dancer's
+    (with the twist the model's rotations give)."""
+    srv, got = server
+    joints, rot = twisted_pose()
+    joints = joints - [0.0, joints[[10, 11], 1].min(), 0.0]
+    send_and_receive(srv, joints, rotations=rot)
+    posed = tpose_humanoid(got)
+    lay = hu.VMC_DEFAULT
+    for b in ("hips", "leftUpperLeg", "leftLowerLeg", "leftFoot", "leftToes", "rightLowerLeg", "rightToes"):
+        np.testing.assert_allclose(posed[b][1], joints[hu.JOINT[b]], atol=POSE_TOL_M)
+    assert abs(min(posed["leftToes"][1][1], posed["rightToes"][1][1])) < POSE_TOL_M
+    want = hu.humanoid_world(joints, rot, lay)
+    for i, b in enumerate(lay.bones):
+        np.testing.assert_allclose(posed[b][0], want[i], atol=1e-5)
+    # the head's nod travels (IK would leave the head square on the neck)
+    head = lay.index("head")
+    local = hu.tpose_rotations(joints, rot, lay)[head]
+    assert np.abs(local - hu.tpose_rotations(joints, None, lay)[head]).max() > 0.3
 
 
 # ----------------------------------------------------------------------------- a rigged model's rotations
@@ -181,13 +227,13 @@ def test_a_rigged_models_rotations_are_sent_as_they_are(server):
     head's nod included); without them IK gives the same joints but other rotations."""
     srv, got = server
     joints, rot = twisted_pose()
-    send_and_receive(srv, joints, rotations=rot)
+    send_and_receive(srv, joints, rotations=rot, rest=vmc.REST_SMPL)
     sent = received_rotations(got)
     for j, name in UNITY_NAME.items():
         np.testing.assert_allclose(sent[name], rot[j], atol=1e-6)
     np.testing.assert_allclose(humanoid(got), joints[list(UNITY_NAME)], atol=POSE_TOL_M)
     got.clear()
-    send_and_receive(srv, joints)                                         # a "joints" model: IK
+    send_and_receive(srv, joints, rest=vmc.REST_SMPL)                     # a "joints" model: IK
     ik = received_rotations(got)
     np.testing.assert_allclose(ik["Head"], np.eye(3), atol=1e-6)          # IK leaves a leaf alone
     assert np.abs(ik["Head"] - rot[15]).max() > 0.4 and np.abs(ik["LeftUpperArm"] - rot[16]).max() > 0.4
@@ -238,7 +284,7 @@ def test_a_rigged_session_is_one_pose_on_every_live_path(server, tmp_path):
     for f in np.arange(0.0, frames - 1, 2.9):                              # whole and fractional frames
         joints, rot, _ = eng.timeline.sample_pose(f)                        # (1, 24, 3), (1, 24, 3, 3)
         got.clear()
-        send_and_receive(srv, joints[0], t=f / 60, rotations=rot[0])
+        send_and_receive(srv, joints[0], t=f / 60, rotations=rot[0], rest=vmc.REST_SMPL)
         shown.append(joints[0])
         posed.append(humanoid(got))
         d_vmc = max(d_vmc, np.abs(posed[-1] - joints[0, list(UNITY_NAME)]).max())
@@ -271,7 +317,7 @@ def test_a_joints_model_still_goes_through_ik(server):
     eng.run_virtual()
     joints, rot = eng.pose_rotations_now()
     assert joints.shape == (1, 24, 3) and rot is None
-    send_and_receive(srv, joints[0], rotations=rot)
+    send_and_receive(srv, joints[0], rotations=rot, rest=vmc.REST_SMPL)
     ik, _ = sk.ik(torch.as_tensor(joints[0], dtype=torch.float64))
     sent = received_rotations(got)
     for j, name in UNITY_NAME.items():
@@ -317,3 +363,27 @@ def test_bad_hosts_are_refused(spec, match):
 def test_address_defaults():
     assert vmc.parse_address("127.0.0.1", 39539) == ("127.0.0.1", 39539)
     assert vmc.parse_address("localhost:39540", 39539)[1] == 39540
+
+
+def test_the_show_sends_for_the_avatar_it_draws():
+    """`midget live --avatar FILE --vmc`: VMC's rest is that avatar's bind pose unless
+    --vmc-rest says otherwise; "avatar" without one is a one-line error."""
+    from app.live import LiveOptions, vmc_rest
+    from conftest import DATA
+
+    godette = str(DATA / "avatars" / "godette.vrm")
+    rest = vmc_rest(LiveOptions(avatar=godette))
+    assert isinstance(rest, hu.AvatarRest) and rest.name == "godette.vrm" and "upperChest" not in rest.layout.bones
+    assert vmc_rest(LiveOptions()) == vmc.REST_TPOSE
+    assert vmc_rest(LiveOptions(avatar=godette, vmc_rest="tpose")) == vmc.REST_TPOSE
+    assert vmc_rest(LiveOptions(vmc_rest="smpl")) == vmc.REST_SMPL
+    with pytest.raises(MidgetError, match="--vmc-rest avatar needs --avatar FILE"):
+        vmc_rest(LiveOptions(vmc_rest="avatar"))
+    # its bundle: the avatar's own bones and bind offsets, the hips at its scaled height
+    joints = standing_pose()
+    root, bones = vmc.vmc_pose(joints, rest=rest)
+    sent = {name: pos for name, pos, _ in bones}
+    assert set(sent) == {hu.UNITY[b] for b in rest.layout.bones}
+    np.testing.assert_allclose(sent["LeftLowerArm"], rest.position("leftLowerArm") - rest.position("leftUpperArm"))
+    assert sent["Hips"][1] == pytest.approx(rest.scale * joints[0, 1])
+    np.testing.assert_allclose(root, [rest.scale * joints[0, 0], 0.0, rest.scale * joints[0, 2]])

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 
-from app.commands.generate import add_dance_args, dance_options
+from app.commands.generate import add_avatar_args, add_dance_args, dance_options, load_avatar_arg
 from midget.device import add_device_arg, cpu_times, steal_share
 from midget.errors import MidgetError
 
@@ -44,8 +44,12 @@ def _frontend(args) -> int:
 def _render(args) -> int:
     from app.render_bench import bench_render  # here: moderngl and Mesa load only for this benchmark
 
-    print("renderer: headless EGL, 1280x720, a demo dance with HUD")
+    print("renderer: headless EGL, 1280x720, a demo dance with HUD" + (", the skeleton then the avatar"
+                                                                         if args.avatar else ""))
     bench_render(seconds=min(args.seconds, 5.0))
+    avatar = load_avatar_arg(args)
+    if avatar is not None:
+        bench_render(seconds=min(args.seconds, 5.0), avatar=avatar)
     return 0
 
 
@@ -168,6 +172,7 @@ def _show(args) -> int:
     spec = args.bundle or ("default" if "default" in available() else None)
     if spec is None:
         raise MidgetError("bench live --window needs a model: give --bundle (no shipped default found)")
+    load_avatar_arg(args)               # a bad avatar file is one line before any window opens
     options = args.options.for_bundle(read_info(spec))
     where = "its own process" if args.window_process else "the show's process"
     where += (f", nice {args.window_nice}" if args.window_process else "") + (
@@ -177,24 +182,28 @@ def _show(args) -> int:
               f"LP_NUM_THREADS {args.gl_threads if args.gl_threads is not None else 'Mesa default'}): "
               f"{_song(args)} fed in real time, model {spec}{', steps compiled' if args.compile else ''}, "
               f"{args.threads} thread(s), {options.summary(', ')}, {args.seconds:g} s a row")
+        looks = [None] + ([args.avatar] if args.avatar else [])      # the skeleton, then beside it the avatar
         for n in args.dancers:
-            opts = LiveOptions(input=args.input or "", bundle=spec, dance=options.replace(dancers=n), playback=False,
-                               device=args.device,
-                               compile=args.compile,
-                               fps=args.fps, window_process=args.window_process,
-                               window_nice=args.window_nice, gl_threads=args.gl_threads,
-                               yield_to_steps=args.yield_to_steps)
-            source = None if args.input else song_source(args.seconds)
-            r = bench_show(opts, args.seconds, source=source)
-            if args.json:
-                print(json.dumps(r))
-                continue
-            _print_show(r)
+            for avatar in looks:
+                opts = LiveOptions(input=args.input or "", bundle=spec, dance=options.replace(dancers=n), playback=False,
+                                   device=args.device,
+                                   compile=args.compile,
+                                   fps=args.fps, window_process=args.window_process,
+                                   window_nice=args.window_nice, gl_threads=args.gl_threads,
+                                   yield_to_steps=args.yield_to_steps, avatar=avatar, bone_map=args.bone_map)
+                source = None if args.input else song_source(args.seconds)
+                r = bench_show(opts, args.seconds, source=source)
+                r["avatar"] = avatar
+                if args.json:
+                    print(json.dumps(r))
+                    continue
+                _print_show(r)
     return 0
 
 
 def _print_show(r: dict) -> None:
-    print(f"  {r['dancers']} dancer(s), {r['seconds']:.0f} s: audio -> pose p50 {r['latency_ms_p50']:.1f} ms, "
+    drawn = f", avatar {r['avatar']}" if r.get("avatar") else ""
+    print(f"  {r['dancers']} dancer(s){drawn}, {r['seconds']:.0f} s: audio -> pose p50 {r['latency_ms_p50']:.1f} ms, "
           f"p99 {r['latency_ms_p99']:.1f} ms, max {r['latency_ms_max']:.1f} ms; step p50 {r['step_ms_p50']:.1f}, "
           f"p99 {r['step_ms_p99']:.1f} ms; load {r['load']:.1%}")
     print(f"    frames: {r['fps']:.1f} a second drawn ({r['frames']}), frame time p50 {r['frame_ms_p50']:.1f} ms, "
@@ -253,6 +262,8 @@ def register(sub) -> None:
                    help="batches of dancers for the gpt target, e.g. 1,64 (default 1); the table says "
                         "how many dancers a step serves within the budget; live target: one run each")
     add_dance_args(p, ("beat_guide", "foot_lock", "smooth", "precision"))
+    add_avatar_args(p, "render and live --window targets: measured again with the dancers drawn as it, "
+                       "beside the skeleton")
     p.add_argument("--pose", choices=("joints", "rotations"), default="joints",
                    help="gpt target: the decoder's output, free joints or rotations on SMPL's skeleton "
                         "with forward kinematics (docs/rig.md; default joints)")

@@ -94,35 +94,79 @@ def check_generation_args(args):
     return options
 
 
+def add_avatar_args(p, what: str) -> None:
+    """--avatar FILE (a .vrm/.glb/.gltf humanoid avatar: `what` it does) and --bone-map JSON."""
+    p.add_argument("--avatar", default=None, metavar="FILE",
+                   help=f"a humanoid avatar (.vrm, .glb or .gltf, skinned): {what} (docs/avatar.md)")
+    p.add_argument("--bone-map", default=None, metavar="JSON",
+                   help='with --avatar, for a plain glTF whose node names follow no built-in naming '
+                        '(Unreal-style, Mixamo, Unity): {"hips": "node name", "leftUpperArm": ...}')
+
+
+def load_avatar_arg(args):
+    """The avatar --avatar names (midget.avatar.Avatar), or None; bad files are one line."""
+    if args.avatar is None:
+        if args.bone_map is not None:
+            raise MidgetError("--bone-map is for --avatar FILE")
+        return None
+    from midget.avatar import load_avatar
+    return load_avatar(args.avatar, args.bone_map)
+
+
+OUTPUTS = (".npz", ".bvh", ".pkl", ".glb")
+
+
 def register(sub) -> None:
     p = sub.add_parser("generate", help="generate a dance for a song file",
                        description="Generate a dance for a song (wav/flac/ogg/mp3) and write it as "
-                       ".npz (joints, codes), .bvh (SMPL skeleton) or .pkl (AIST++ layout). With several "
-                       "dancers, .bvh/.pkl outputs get one file per dancer (OUT_0.bvh, OUT_1.bvh, ...).")
+                       ".npz (joints, codes), .bvh (SMPL skeleton), .pkl (AIST++ layout) or .glb (a glTF "
+                       "animation, on SMPL's skeleton or with --avatar on that avatar's). With several "
+                       "dancers, .bvh/.pkl/.glb outputs get one file per dancer (OUT_0.bvh, OUT_1.bvh, ...).")
     p.add_argument("song", help="audio file")
-    p.add_argument("-o", "--output", required=True, help="OUT.npz, OUT.bvh or OUT.pkl")
+    p.add_argument("-o", "--output", required=True, help="OUT.npz, OUT.bvh, OUT.pkl or OUT.glb")
+    p.add_argument("--tpose", action="store_true",
+                   help="a .bvh's rest pose is the exact humanoid T-pose (arms out along x, legs straight "
+                        "down) instead of SMPL's, the rotations relative to it: for T-pose rigs")
+    add_avatar_args(p, "a .glb output animates that avatar's own skeleton (its file, its mesh)")
     add_generation_args(p)
     p.set_defaults(func=run)
 
 
+def check_output(out: Path, args) -> None:
+    """The motion output's format against --tpose / --avatar, and its directory."""
+    ext = out.suffix.lower()
+    if ext not in OUTPUTS:
+        raise MidgetError(f"{out}: unknown motion format {out.suffix or '(none)'!r}; use {', '.join(OUTPUTS)}")
+    if getattr(args, "tpose", False) and ext != ".bvh":
+        raise MidgetError(f"{out}: --tpose is for a .bvh output")
+    if getattr(args, "avatar", None) and ext != ".glb":
+        raise MidgetError(f"{out}: --avatar is for a .glb output")
+    if not out.parent.is_dir():
+        raise MidgetError(f"{out.parent}: output directory does not exist")
+
+
+def write_motion(out: Path, motion, dancers: int, tpose: bool = False, avatar=None) -> list:
+    """The motion at `out` (one file per dancer for .bvh, .pkl and .glb); the paths written."""
+    from midget.export import save_motion
+
+    if dancers == 1 or out.suffix.lower() == ".npz":
+        return [save_motion(out, motion, tpose=tpose, avatar=avatar)]
+    return [save_motion(out.with_name(f"{out.stem}_{k}{out.suffix}"), motion.dancer(k), tpose=tpose, avatar=avatar)
+            for k in range(dancers)]
+
+
 def run(args) -> int:
     from midget.bundle import load_bundle
-    from midget.export import save_motion
     from midget.generate import generate
 
     options = check_generation_args(args)
     out = Path(args.output)
-    if out.suffix.lower() not in (".npz", ".bvh", ".pkl"):
-        raise MidgetError(f"{out}: unknown motion format {out.suffix or '(none)'!r}; use .npz, .bvh or .pkl")
-    if not out.parent.is_dir():
-        raise MidgetError(f"{out.parent}: output directory does not exist")
+    check_output(out, args)
+    avatar = load_avatar_arg(args)
     bundle = load_bundle(args.bundle, device=args.device, precision=options.precision)
     motion = generate(bundle, args.song, options=options)
-    if options.dancers == 1 or out.suffix.lower() == ".npz":
-        paths = [save_motion(out, motion)]
-    else:
-        paths = [save_motion(out.with_name(f"{out.stem}_{k}{out.suffix}"), motion.dancer(k))
-                 for k in range(options.dancers)]
+    paths = write_motion(out, motion, options.dancers, args.tpose, avatar)
+    on = f", on {avatar.name}'s skeleton" if avatar is not None else ""
     for p in paths:
-        print(f"wrote {p}: {motion.frames} frames at 60 fps ({motion.seconds:.1f} s), bundle {bundle.name}")
+        print(f"wrote {p}: {motion.frames} frames at 60 fps ({motion.seconds:.1f} s), bundle {bundle.name}{on}")
     return 0

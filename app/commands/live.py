@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from app.commands.generate import add_generation_args, check_generation_args
+from app.commands.generate import add_avatar_args, add_generation_args, check_generation_args, load_avatar_arg
 from midget.errors import MidgetError
 
 
@@ -26,6 +26,10 @@ def register(sub) -> None:
     p.add_argument("--colors", default=None, help="dancer colours, comma-separated #RRGGBB list")
     p.add_argument("--vmc", nargs="?", const="127.0.0.1:39539", default=None, metavar="HOST:PORT",
                    help="stream the pose to avatar software over VMC (default 127.0.0.1:39539)")
+    p.add_argument("--vmc-rest", choices=("tpose", "avatar", "smpl"), default=None,
+                   help="what VMC rotations are relative to: the exact humanoid T-pose (the default without "
+                        "--avatar), the --avatar's bind pose (the default with it: that avatar's bones along "
+                        "the dancer's, its size), or SMPL's rest (a receiver whose avatar is SMPL's skeleton)")
     p.add_argument("--record", default=None, metavar="DIR",
                    help="record from the start (r toggles recording); sessions go under DIR "
                         "(default for r: ./recordings)")
@@ -45,6 +49,7 @@ def register(sub) -> None:
     p.add_argument("--gl-threads", type=int, default=None, metavar="N",
                    help="rasteriser threads of Mesa's llvmpipe (LP_NUM_THREADS) for the preview window "
                         "process (default: Mesa's)")
+    add_avatar_args(p, "the preview draws the dancers as it, and VMC sends its pose (--vmc-rest)")
     add_generation_args(p)
     p.set_defaults(func=run)
 
@@ -91,13 +96,17 @@ def run(args) -> int:
     if args.osc:
         from app.vmc import parse_address
         parse_address(args.osc, 7000)
+    avatar = load_avatar_arg(args)      # a bad file is one line now, not in the window's process
+    if args.vmc_rest == "avatar" and avatar is None:
+        raise MidgetError("--vmc-rest avatar needs --avatar FILE")
     from app.live import LiveApp, LiveOptions
 
     opts = LiveOptions(input=args.input, bundle=args.bundle, dance=dance, playback=not args.no_playback,
                        blocksize=args.blocksize, latency=latency, fullscreen=args.fullscreen,
                        width=w, height=h, vmc=args.vmc, osc=args.osc, palette=palette_from_args(args),
                        record=args.record, device=args.device, compile=args.compile, fps=args.fps,
-                       window_process=args.window_process, gl_threads=args.gl_threads)
+                       window_process=args.window_process, gl_threads=args.gl_threads,
+                       avatar=args.avatar, bone_map=args.bone_map, vmc_rest=args.vmc_rest)
     return LiveApp(opts).run()
 
 

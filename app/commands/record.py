@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 import time
 
-from app.commands.generate import add_generation_args, check_generation_args
+from app.commands.generate import add_avatar_args, add_generation_args, check_generation_args, load_avatar_arg
 from app.commands.live import parse_size
 from midget.errors import MidgetError
 
@@ -28,6 +28,7 @@ def register(sub) -> None:
                    help="feed the song at real-time pace (as a live input) instead of virtual time")
     p.add_argument("--video", action="store_true", help="also render session.mp4 when the recording stops")
     p.add_argument("--size", default="1280x720", help="video size WxH (default 1280x720)")
+    add_avatar_args(p, "--video draws the dancers as it")
     add_generation_args(p)
     p.set_defaults(func=run)
 
@@ -44,12 +45,15 @@ def run(args) -> int:
 
     options = check_generation_args(args)
     size = parse_size(args.size)
+    avatar = load_avatar_arg(args)
+    if avatar is not None and not args.video:
+        raise MidgetError("--avatar is for --video (the recording itself is the dance, on no avatar)")
     bundle = load_bundle(args.bundle, device=args.device, precision=options.precision)
     source = open_source(args.song, playback=False, blocksize=512)
     engine = Engine(bundle, source, options)
     settings = {"input": args.song, "realtime": args.realtime, "command": "record"}
     rec = Recorder(args.out, engine, settings=settings, say=_say, realtime=args.realtime,
-                   video=args.video, video_size=size).start()
+                   video=args.video, video_size=size, avatar=avatar).start()
     print(f"recording {args.song} ({source.duration:.1f} s) to {args.out}", flush=True)
     note = "interrupted"
     try:

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from midget import humanoid as hu
 from midget import skeleton as sk
 from midget.errors import MidgetError
 from midget.motion import resample
@@ -260,26 +261,32 @@ SMPL_BVH_NAMES = sk.JOINT_NAMES
 _LEAF_END = 0.05  # metres: End Site length after SMPL's leaf joints (feet, head, hands)
 
 
-def from_smpl(rotations, root_translation, fps: float = 60.0) -> BVH:
-    """A BVH of the SMPL-24 skeleton. rotations (F, 24, 3, 3) local or (F, 24, 3) axis-angle."""
+def from_smpl(rotations, root_translation, fps: float = 60.0, tpose: bool = False) -> BVH:
+    """A BVH of the SMPL-24 skeleton. rotations (F, 24, 3, 3) local or (F, 24, 3) axis-angle.
+    With `tpose` the skeleton's rest (its OFFSETs) is its exact humanoid T-pose (arms out
+    along +-x, legs straight down; midget/humanoid.py) and the rotations are relative to it,
+    for rigs whose rest is a T-pose; the joints are the same."""
     rot = np.asarray(rotations, dtype=np.float64)
     if rot.shape[-2:] != (3, 3):
         rot = sk.axis_angle_to_matrix(torch.as_tensor(rot)).numpy()
+    offsets = sk.OFFSETS.copy()
+    if tpose:
+        rot, offsets = hu.to_tpose(rot), hu.tpose_offsets()
     root = np.asarray(root_translation, dtype=np.float64)
     euler = matrix_to_euler(rot)  # (F, 24, 3) as Z, Y, X
     motion = np.concatenate([root, euler.reshape(len(euler), -1)], axis=1)
     channels = [["Xposition", "Yposition", "Zposition", "Zrotation", "Yrotation", "Xrotation"]]
     channels += [["Zrotation", "Yrotation", "Xrotation"] for _ in range(23)]
-    ends = {j: sk.OFFSETS[j] / np.linalg.norm(sk.OFFSETS[j]) * _LEAF_END
+    ends = {j: offsets[j] / np.linalg.norm(offsets[j]) * _LEAF_END
             for j in range(24) if not sk.CHILDREN[j]}
-    return BVH(names=list(SMPL_BVH_NAMES), parents=list(sk.PARENTS), offsets=sk.OFFSETS.copy(),
+    return BVH(names=list(SMPL_BVH_NAMES), parents=list(sk.PARENTS), offsets=offsets,
                channels=channels, frame_time=1.0 / fps, motion=motion, end_sites=ends)
 
 
-def joints_to_bvh(joints, fps: float = 60.0) -> BVH:
+def joints_to_bvh(joints, fps: float = 60.0, tpose: bool = False) -> BVH:
     """SMPL-24 joint positions (F, 24, 3) -> BVH through IK (minimal twist)."""
     rot, root = sk.ik_np(np.asarray(joints, dtype=np.float64))
-    return from_smpl(rot, root, fps)
+    return from_smpl(rot, root, fps, tpose)
 
 
 def smpl_joints(bvh: BVH) -> np.ndarray:
