@@ -1,5 +1,6 @@
 import pathlib
 
+import contextlib
 import dataclasses
 import os
 import select
@@ -61,6 +62,24 @@ def tiny_bundle(lookahead: int = 0, seed: int = 0, beat_dim: int = 0, styles: tu
         vq.train()(torch.randn(8, 64, 72))
     stats = {"feat_mean": torch.zeros(d), "feat_std": torch.ones(d) * 3}
     return Bundle(cfg, vq, music, gpt, stats).eval()
+
+
+@contextlib.contextmanager
+def osc_receiver():
+    """A loopback OSC server on a free port: yields (server, received), received the
+    (address, args) of every message its `handle_request()` took in (2 s timeout each)."""
+    from pythonosc.dispatcher import Dispatcher
+    from pythonosc.osc_server import BlockingOSCUDPServer
+
+    got = []
+    d = Dispatcher()
+    d.set_default_handler(lambda addr, *args: got.append((addr, args)))
+    srv = BlockingOSCUDPServer(("127.0.0.1", 0), d)
+    srv.timeout = 2.0
+    try:
+        yield srv, got
+    finally:
+        srv.server_close()
 
 
 @pytest.fixture(scope="session")

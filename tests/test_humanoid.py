@@ -19,11 +19,9 @@ import threading
 import numpy as np
 import pytest
 import torch
-from pythonosc.dispatcher import Dispatcher
-from pythonosc.osc_server import BlockingOSCUDPServer
 
 from app import vmc
-from conftest import DATA
+from conftest import DATA, osc_receiver
 from midget import humanoid as hu
 from midget import skeleton as sk
 from midget.avatar import load_avatar, lowest_foot
@@ -255,13 +253,8 @@ def dancer_aims(joints: np.ndarray, rot: np.ndarray, layout) -> dict:
 
 @pytest.fixture(scope="module")
 def osc():
-    got = []
-    d = Dispatcher()
-    d.set_default_handler(lambda addr, *args: got.append((addr, args)))
-    srv = BlockingOSCUDPServer(("127.0.0.1", 0), d)
-    srv.timeout = 2.0
-    yield srv, got
-    srv.server_close()
+    with osc_receiver() as receiver:
+        yield receiver
 
 
 def receive(osc, sender, joints, rotations):

@@ -3,10 +3,9 @@ import threading
 import numpy as np
 import pytest
 import torch
-from pythonosc.dispatcher import Dispatcher
-from pythonosc.osc_server import BlockingOSCUDPServer
 
 from app import vmc
+from conftest import osc_receiver
 from midget import humanoid as hu
 from midget import skeleton as sk
 from midget.errors import MidgetError
@@ -29,13 +28,8 @@ def known_pose():
 
 @pytest.fixture
 def server():
-    got = []
-    d = Dispatcher()
-    d.set_default_handler(lambda addr, *args: got.append((addr, args)))
-    srv = BlockingOSCUDPServer(("127.0.0.1", 0), d)
-    srv.timeout = 2.0
-    yield srv, got
-    srv.server_close()
+    with osc_receiver() as receiver:
+        yield receiver
 
 
 def receive_one(srv):
