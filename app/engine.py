@@ -37,6 +37,14 @@ Faults. The show goes on through each of them, and `EngineStats` counts it for t
 - a pose the renderer asks for beyond the newest generated frame (its chunk is late) is
   the newest one held: `pose_now` counts it (`late_frames`, longest `late_hold_ms`).
 
+The beat clock. `clock_command` hands a VJ control (tap, nudge, halve / double, lock, reset,
+an external clock's BPM and beats) to the session's frontend (`BeatControl`,
+midget/audio/beatcontrol.py), stamped with the audio clock when it was given, in frames of the
+session's stream; the worker applies it when it computes that frame, so the caller (a key
+handler, the OSC input) only queues, and a virtual-time run with commands at given times is
+as deterministic as one without. `inherit_clock` carries a stopped engine's overrides (a tapped
+or external clock, halving / doubling, nudge, lock) over to a new one (another model).
+
 Steps come one chunk of audio apart; `step_due_in_s` says from the audio clock when the
 next one is due and `wait_for_step` waits for it, so a render loop can keep its frames
 out of the way of generation.
@@ -55,6 +63,7 @@ import numpy as np
 import torch
 
 from midget import skeleton as sk
+from midget.audio.beatcontrol import BeatControl
 from midget.audio.features import bpm_of
 from midget.bundle import Bundle
 from midget.config import CODE_FRAMES, FPS
@@ -207,6 +216,9 @@ class Engine:
         # the session starts at the ring's read position: an engine built mid-stream
         # (another model) keeps the dance on the audio clock
         self._consumed = source.ring.read_pos      # samples of the clock fed to the session
+        self._stream_start = self._consumed        # the session's frame 0 on the clock
+        self.beat_control = BeatControl(FPS)       # the VJ's overrides of the beat clock
+        self.session.frontend.control = self.beat_control
         self.frame_offset = int(round(self._consumed * FPS / source.samplerate))
         chunk_s = CODE_FRAMES / FPS
         # lookahead 0: chunk t is computed when its audio starts; show it after a margin
@@ -409,6 +421,21 @@ class Engine:
             s.late_frames += 1
             s.late_hold_ms = max(s.late_hold_ms, held * 1000.0 / FPS)
         return pose, rot
+
+    def clock_command(self, kind: str, value: float | None = None, at_s: float | None = None) -> None:
+        """A beat clock control (BeatControl's kinds) from any thread, stamped with the audio
+        clock now (or `at_s` seconds of the session's stream): the worker applies it at that frame."""
+        if at_s is None:
+            at_s = (self.source.clock_samples - self._stream_start) / self.source.samplerate
+        self.beat_control.command(kind, at_s * FPS, value)
+
+    def inherit_clock(self, other: "Engine") -> None:
+        """Go on with another (stopped) engine's beat clock overrides: its tapped or external
+        clock, halving / doubling, nudge and lock (BeatControl.handover), moved onto this
+        session's stream by the audio clock between the two sessions' starts."""
+        shift = (other._stream_start - self._stream_start) * FPS / self.source.samplerate
+        for frame, kind, value in other.beat_control.handover():
+            self.beat_control.command(kind, frame + shift, value)
 
     def toggle_pause(self) -> None:
         self.paused = not self.paused

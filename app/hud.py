@@ -29,6 +29,10 @@ HELP_LINES = (
     ("] / [", "add / remove a dancer"),
     ("b", "next model"),
     ("y", "next dance style (auto, then each)"),
+    ("t", "tap tempo (2 or more taps)"),
+    (", / .", "beat 10 ms earlier / later"),
+    ("j / k / l", "halve / double / lock tempo"),
+    ("0", "beat clock back to the tracker"),
     ("c", "next camera"),
     ("f", "fullscreen"),
     ("h", "show / hide this help"),
@@ -38,6 +42,7 @@ HELP_LINES = (
 
 # What the status line's fields measure, shown by the help panel under the keys.
 HUD_LINES = (
+    ("clock", "tracker / tapped / external / locked"),
     ("latency", "p99 audio in -> its pose ready"),
     ("load", "generation time / 133 ms chunk"),
     ("fps", "frames drawn a second"),
@@ -57,6 +62,7 @@ class HudState:
 
     bpm: float | None = None
     beat_flash: float = 0.0          # 0..1: 1 on a beat, decaying until the next
+    clock: str | None = None         # the beat clock's source (BeatControl.status(): tracker, tapped, ...)
     latency_ms: float | None = None  # p99 of audio block in -> its pose ready for the renderer
     load: float | None = None        # generation time / real-time budget
     fps: float | None = None         # frames drawn a second
@@ -85,6 +91,8 @@ def status_line(state: HudState) -> str:
     """The one-line status text: only the fields that are known."""
     parts = []
     parts.append("BPM --" if state.bpm is None else f"BPM {state.bpm:.1f}")
+    if state.clock is not None:
+        parts.append(f"clock {state.clock}")
     if state.latency_ms is not None:
         parts.append(f"latency {state.latency_ms:.0f} ms")
     if state.load is not None:

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from app.audio_input import open_live_source
 from app.engine import Engine
 from app.hud import HudState, beat_flash
+from midget.audio.beatcontrol import NUDGE_S
 from midget.bundle import available, load_bundle
 from midget.device import resolve_device
 from midget.errors import MidgetError
@@ -29,6 +30,10 @@ from midget.options import GenerationOptions
 from midget.style import AUTO, check_style
 
 TEMP_STEP = 0.1
+# the beat clock's keys (app/window.py KEY_ACTIONS) -> BeatControl commands and their values
+CLOCK_KEYS = {"tap": ("tap", None), "nudge_earlier": ("nudge", -NUDGE_S), "nudge_later": ("nudge", NUDGE_S),
+              "halve": ("scale", 0.5), "double": ("scale", 2.0), "lock": ("lock", None),
+              "clock_reset": ("reset", None)}
 
 
 @dataclass
@@ -45,6 +50,7 @@ class LiveOptions:
     height: int = 720
     vmc: str | None = None
     osc: str | None = None
+    clock_osc: str | None = None   # [HOST:]PORT the external beat clock's OSC input listens on
     palette: object = None         # the preview's look (app.renderer.Palette; None: its defaults)
     record: str | None = None      # record from the start; sessions go under this directory
     device: object = "auto"        # where the models run (midget.device.resolve_device)
@@ -118,6 +124,11 @@ class LiveApp:
         if opts.osc:
             from app.vmc import OSCSender
             self.senders.append(("osc", OSCSender(opts.osc)))
+        self.clock_input = None
+        if opts.clock_osc:
+            from app.clock_osc import ClockOSC
+            # the current engine's clock (another model swaps the engine in)
+            self.clock_input = ClockOSC(opts.clock_osc, lambda kind, value: self.engine.clock_command(kind, value))
         self.message = ""
         self._message_until = 0.0
         self.recorder = None
@@ -157,6 +168,13 @@ class LiveApp:
             self.say(f"{eng.session.n} dancers")
         elif action == "next_style":
             self.next_style()
+        elif action in CLOCK_KEYS:
+            kind, value = CLOCK_KEYS[action]
+            eng.clock_command(kind, value)
+            words = {"tap": "tap", "lock": "tempo lock on / off", "reset": "beat clock: tracker",
+                     "scale": "tempo x2" if value == 2 else "tempo x1/2",
+                     "nudge": f"beat {1000 * (value or 0):+.0f} ms"}
+            self.say(words[kind], 1.0)
         elif action == "next_bundle":
             names = available()
             if len(names) > 1:
@@ -218,9 +236,11 @@ class LiveApp:
             self.engine.stop()
             self.bundle = job.result
             # the show's settings as they are now, and the new model's own guidance
-            sess = self.engine.session
+            old = self.engine
+            sess = old.session
             self.engine = Engine(self.bundle, self.source, self.opts.dance.replace(
                 dancers=sess.n, temperature=sess.temperature, style=self.dance_style))
+            self.engine.inherit_clock(old)     # a tapped or external clock goes on under the new model
             self.engine.start()
         self.say(f"model {job.name}{note}")
         return True
@@ -274,6 +294,7 @@ class LiveApp:
             msg = msg or f"generation fault, dancer reset ({s.last_error})"
         sess = self.engine.session
         return HudState(bpm=s.bpm or None, beat_flash=beat_flash(s.beat_phase),
+                        clock=self.engine.beat_control.status(),
                         style=sess.style, style_auto=sess.auto_style,
                         latency_ms=s.latency_ms_p99 or None, load=s.load or None,
                         dancers=sess.n, temperature=sess.temperature,
@@ -342,6 +363,8 @@ class LiveApp:
                     rec.wait()
                 for _, sender in self.senders:
                     sender.close()
+                if self.clock_input is not None:
+                    self.clock_input.close()
         return 0
 
     def _frames(self, win, until_s: float | None) -> None:

@@ -32,6 +32,9 @@ KEY_ACTIONS = {
     " ": "pause", "r": "record", "n": "new_seed", "+": "temp_up", "=": "temp_up",
     "-": "temp_down", "_": "temp_down", "c": "camera", "f": "fullscreen", "h": "help",
     "q": "quit", "]": "add_dancer", "[": "remove_dancer", "b": "next_bundle", "y": "next_style",
+    # the beat clock (app/live.py, midget/audio/beatcontrol.py)
+    "t": "tap", ",": "nudge_earlier", ".": "nudge_later", "j": "halve", "k": "double", "l": "lock",
+    "0": "clock_reset",
 }
 
 
@@ -90,7 +93,8 @@ class Window:
     orbit drag, zoom wheel, quit) and passes every key action to `on_key(action)`
     too, so the application can pause, record, reseed or change the temperature.
     Actions: "pause", "record", "new_seed", "temp_up", "temp_down", "add_dancer",
-    "remove_dancer", "next_bundle", "next_style", "camera", "fullscreen", "help", "quit". `samples` > 0 asks for multisample antialiasing:
+    "remove_dancer", "next_bundle", "next_style", "tap", "nudge_earlier", "nudge_later", "halve",
+    "double", "lock", "clock_reset", "camera", "fullscreen", "help", "quit". `samples` > 0 asks for multisample antialiasing:
     cheap on a GPU, several times slower on Mesa's CPU rasteriser.
 
     Pacing: `frame` returns at the next frame's deadline, 1 / rate apart, where the rate

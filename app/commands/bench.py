@@ -17,15 +17,23 @@ from midget.errors import MidgetError
 def _frontend(args) -> int:
     from midget.audio.bench import frontend_benchmark
 
+    from midget.audio.features import BEAT_TRACKERS
+    from midget.config import FeatureConfig
+
+    trackers = [t.strip() for t in args.beat_trackers.split(",") if t.strip()]
+    bad = [t for t in trackers if t not in BEAT_TRACKERS]
+    if bad or not trackers:
+        raise MidgetError(f"--beat-trackers: unknown tracker {bad[0] if bad else '(none)'!r}; "
+                          f"known: {', '.join(BEAT_TRACKERS)}")
     print(f"music frontend: {args.seconds:g} s of clicks at 120 BPM over tones, "
           "streamed in 10 ms blocks")
-    for sr in (44100, 48000):
-        r = frontend_benchmark(seconds=args.seconds, sr=sr)
+    for tracker, sr in [(t, sr) for t in trackers for sr in (44100, 48000)]:
+        r = frontend_benchmark(seconds=args.seconds, sr=sr, cfg=FeatureConfig(beat_tracker=tracker))
         b = r["beat"]
         if args.json:
-            print(json.dumps(r))
+            print(json.dumps({"beat_tracker": tracker, **r}))
             continue
-        print(f"  input {sr} Hz -> 30720 Hz, D = {r['dim']}, {r['frames']} frames")
+        print(f"  beat tracker {tracker}: input {sr} Hz -> 30720 Hz, D = {r['dim']}, {r['frames']} frames")
         print(f"    cost: {r['cpu_s_per_audio_s'] * 1000:.1f} ms CPU per second of audio = "
               f"{r['core_percent']:.2f}% of one core (target < 3%); "
               f"wall {r['wall_core_percent']:.2f}%")
@@ -251,6 +259,8 @@ def register(sub) -> None:
                    help="live --window: lower the window process's CPU priority by N (os.nice; default 5)")
     p.add_argument("--gl-threads", type=int, default=None, metavar="N",
                    help="live --window: Mesa llvmpipe's rasteriser threads (LP_NUM_THREADS; default Mesa's)")
+    p.add_argument("--beat-trackers", default="grid,pll,learned", metavar="LIST",
+                   help="frontend target: the beat trackers to measure, side by side (default grid,pll,learned)")
     p.add_argument("--json", action="store_true", help="print raw results as JSON lines")
     p.add_argument("--threads", type=int, default=1, help="torch threads for the gpt and live targets (default 1)")
     p.add_argument("--bundle", default=None,

@@ -10,8 +10,9 @@ def register(sub) -> None:
     p = sub.add_parser(
         "live", help="open the live preview: a dancer on the beat of the input",
         description="Listen to an input and dance to it in a window. Keys: space pause, n new dancer "
-        "seed, r record on / off, + / - temperature, ] / [ add / remove a dancer, b next model, c camera, f fullscreen, "
-        "h help, q or Esc quit; mouse drag orbits, wheel zooms.")
+        "seed, r record on / off, + / - temperature, ] / [ add / remove a dancer, b next model, y next style, "
+        "t tap tempo, , / . beat earlier / later, j / k halve / double the tempo, l lock the tempo, 0 beat clock "
+        "back to the tracker, c camera, f fullscreen, h help, q or Esc quit; mouse drag orbits, wheel zooms.")
     p.add_argument("--input", default="mic", metavar="SOURCE",
                    help="mic (default input device), mic:NAME (device whose name contains NAME), "
                         "synthetic[:STYLE] (a built-in test song, looped), or an audio FILE (played "
@@ -35,6 +36,10 @@ def register(sub) -> None:
                         "(default for r: ./recordings)")
     p.add_argument("--osc", default=None, metavar="HOST:PORT",
                    help="send joint positions and beat/BPM as plain OSC (TouchDesigner, Resolume)")
+    p.add_argument("--clock-osc", default=None, metavar="[HOST:]PORT",
+                   help="listen for an external beat clock over OSC (messages ending in /bpm or /tempo "
+                        "set the tempo, /beat a beat; /tap, /nudge, /halve, /double, /lock, /reset do "
+                        "what the keys do): app/clock_osc.py")
     p.add_argument("--compile", action="store_true",
                    help="compile the model's steps with torch.compile before the show (about a "
                         "minute; fp32, bf16 or fp16): a faster step for the starting number of "
@@ -96,6 +101,9 @@ def run(args) -> int:
     if args.osc:
         from app.vmc import parse_address
         parse_address(args.osc, 7000)
+    if args.clock_osc:
+        from app.clock_osc import parse_listen
+        parse_listen(args.clock_osc)
     avatar = load_avatar_arg(args)      # a bad file is one line now, not in the window's process
     if args.vmc_rest == "avatar" and avatar is None:
         raise MidgetError("--vmc-rest avatar needs --avatar FILE")
@@ -103,7 +111,8 @@ def run(args) -> int:
 
     opts = LiveOptions(input=args.input, bundle=args.bundle, dance=dance, playback=not args.no_playback,
                        blocksize=args.blocksize, latency=latency, fullscreen=args.fullscreen,
-                       width=w, height=h, vmc=args.vmc, osc=args.osc, palette=palette_from_args(args),
+                       width=w, height=h, vmc=args.vmc, osc=args.osc, clock_osc=args.clock_osc,
+                       palette=palette_from_args(args),
                        record=args.record, device=args.device, compile=args.compile, fps=args.fps,
                        window_process=args.window_process, gl_threads=args.gl_threads,
                        avatar=args.avatar, bone_map=args.bone_map, vmc_rest=args.vmc_rest)

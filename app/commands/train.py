@@ -107,7 +107,7 @@ def _stage2(p: argparse.ArgumentParser) -> None:
     p.add_argument("--beat-input", action="store_true",
                    help="the GPT also reads the causal beat clock's prediction for each chunk (where "
                         "the beats fall in its 8 frames, and the beat phase): docs/beat-clock.md")
-    p.add_argument("--beat-tracker", choices=("grid", "pll"), default=None,
+    p.add_argument("--beat-tracker", choices=("grid", "pll", "learned"), default=None,
                    help="the frontend's beat tracker for this model (default: the VQ-VAE run's, grid)")
     p.add_argument("--styles", action="store_true",
                    help="learn a style embedding per style of the corpus (each sequence's from the genre "

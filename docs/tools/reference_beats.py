@@ -5,6 +5,8 @@ This script is for evaluation only and runs in its own environment, not the proj
 
     python3 -m venv .venv-tools && .venv-tools/bin/pip install librosa
     .venv-tools/bin/python docs/tools/reference_beats.py -o beats.json FILE_OR_DIR ...
+    .venv-tools/bin/python docs/tools/reference_beats.py --sets cache/music/sets.json \
+        --seconds 180 -o heldout.json heldout          # a split of docs/tools/music_sets.py
 
 Every audio file given (directories are searched recursively) is decoded with
 soundfile (the libsndfile the project reads audio with), averaged to mono, resampled
@@ -66,10 +68,14 @@ def name_and_group(path: Path, group: str | None) -> tuple[str, str, bool]:
     return path.stem, group or path.parent.name, False
 
 
-def track(path: Path, group: str | None, plain: bool) -> dict:
-    y, sr = sf.read(str(path), dtype="float32", always_2d=True)
+def track(path: Path, group: str | None, plain: bool, seconds: float | None = None,
+          name: str | None = None) -> dict:
+    info = sf.info(str(path))
+    frames = -1 if seconds is None else int(round(seconds * info.samplerate))
+    y, sr = sf.read(str(path), frames=frames, dtype="float32", always_2d=True)
     y = librosa.resample(y.mean(axis=1), orig_sr=sr, target_sr=SR, res_type="soxr_hq")
-    name, group, ballroom = name_and_group(path, group)
+    auto_name, group, ballroom = name_and_group(path, group)
+    name = name or auto_name
     prior, octave = None, None
     if ballroom and not plain:
         octave = (STYLE_BPM[group] / np.sqrt(2.0), STYLE_BPM[group] * np.sqrt(2.0))
@@ -87,10 +93,22 @@ def main(argv=None) -> int:
     ap.add_argument("-o", "--output", required=True, help="the JSON to write")
     ap.add_argument("--group", help="group of the files outside ballroom folders (default: the parent folder)")
     ap.add_argument("--plain", action="store_true", help="librosa's default tempo prior for every file")
+    ap.add_argument("--seconds", type=float, default=None,
+                    help="track only the first SECONDS of each file (the excerpt `midget beats --seconds` scores)")
+    ap.add_argument("--sets", default=None, metavar="SETS_JSON",
+                    help="take the files, names and groups from docs/tools/music_sets.py's sets.json "
+                         "(the paths then name the splits to take, e.g. train tune heldout)")
     args = ap.parse_args(argv)
+    if args.sets:
+        listed = json.loads(Path(args.sets).read_text())["tracks"]
+        jobs = [(Path(t["path"]), t["group"], t["name"]) for t in listed if t["split"] in args.paths]
+    else:
+        jobs = [(p, args.group, None) for p in audio_files(args.paths)]
     tracks = []
-    for path in audio_files(args.paths):
-        t = track(path, args.group, args.plain)
+    for path, group, name in jobs:
+        t = track(path, group, args.plain, args.seconds, name)
+        if args.sets:
+            t["split"] = next(x["split"] for x in listed if x["name"] == name)
         print(f"{t['group']:12s} {t['name']:28s} {t['seconds']:6.1f} s  {t['tempo']:6.1f} BPM  "
               f"{len(t['beats'])} beats", flush=True)
         tracks.append(t)

@@ -13,6 +13,8 @@ numbers). Everything here is pure: beat lists in, scores out.
 - `tempo_class`: the ratio estimated / reference tempo named: "ok" within `tol`
   (relative), "x2" / "x1/2" (octave errors: double or half the tempo), "x3" / "x1/3"
   (the bar of a 3/4 piece, or its third), "x3/2" / "x2/3", else "other".
+- `transition_scores`: re-lock time, beats lost and octave slips through a constructed
+  transition (midget/audio/transitions.py, `midget beats --transitions`).
 - `flag_times`: beat-flag frames to times. Frame t covers [t, t + 1) / fps and is
   flagged when the tracker places a beat inside it, so its time is (t + 1/2) / fps.
 """
@@ -107,6 +109,47 @@ def tempo_class(est_bpm: float, ref_bpm: float, tol: float = TEMPO_TOL) -> str:
     return "other"
 
 
+def window_f(est, ref, lo: float, hi: float, window: float = WINDOW_S) -> float:
+    """F-measure of the beats in [lo, hi) only (no start-up skip); 0 with none on a side."""
+    e, r = np.asarray(est, np.float64), np.asarray(ref, np.float64)
+    return f_measure(e[(e >= lo) & (e < hi)], r[(r >= lo) & (r < hi)], window, skip=0.0)["f"]
+
+
+def transition_scores(est, ref, t0: float, before_s: float = 0.0, span: float = 8.0, f_min: float = 0.8,
+                      step: float = 0.25, window: float = WINDOW_S, tol: float = TEMPO_TOL) -> dict:
+    """How beat flags (times, s) come through a transition at t0 (docs/beat-clock.md):
+
+    - "relock_s": the first t - t0 >= 0 (in `step`s) with F >= f_min over [t, t + span); None
+      when that never happens before the reference ends;
+    - "lost": reference beats from t0 - before_s until the re-lock (the end, without one) that
+      no flag matches;
+    - "octave": 4 s windows from t0 - before_s on whose flag tempo is x2 or x1/2 the reference's;
+    - "f_before" over the 16 s before the transition, "f_after" from the re-lock to the end.
+    """
+    est, ref = np.sort(np.asarray(est, np.float64)), np.sort(np.asarray(ref, np.float64))
+    end = float(ref[-1]) if len(ref) else t0
+    relock = None
+    t = t0
+    while t + span <= end + 1e-9:
+        if window_f(est, ref, t, t + span, window) >= f_min:
+            relock = t - t0
+            break
+        t += step
+    stop = end if relock is None else t0 + relock
+    lo = t0 - before_s
+    r_in = ref[(ref >= lo) & (ref <= stop)]
+    matched = len(match_beats(est[(est >= lo - window) & (est <= stop + window)], r_in, window))
+    octave = 0
+    w = lo
+    while w + 4.0 <= end:
+        e_w, r_w = est[(est >= w) & (est < w + 4.0)], ref[(ref >= w) & (ref < w + 4.0)]
+        octave += tempo_class(beat_tempo(e_w, 0.0), beat_tempo(r_w, 0.0), tol) in OCTAVE
+        w += 4.0
+    return {"relock_s": relock, "lost": int(len(r_in) - matched), "octave": int(octave),
+            "f_before": window_f(est, ref, lo - 16.0, lo, window),
+            "f_after": window_f(est, ref, t0 + (relock or 0.0), end + 1.0, window) if relock is not None else 0.0}
+
+
 def score_track(flags, fps: float, ref_beats, window: float = WINDOW_S, skip: float = SKIP_S,
                 tol: float = TEMPO_TOL) -> dict:
     """Everything `midget beats` reports for one track and one tracker."""
@@ -150,7 +193,8 @@ def load_reference(path) -> list[dict]:
         try:
             beats = np.asarray(t["beats"], np.float64)
             entry = {"name": str(t.get("name") or Path(t["path"]).stem), "path": str(t["path"]),
-                     "group": str(t.get("group", "")), "beats": beats}
+                     "group": str(t.get("group", "")), "beats": beats,
+                     "seconds": float(t["seconds"]) if t.get("seconds") is not None else None}
         except (KeyError, TypeError, ValueError):
             raise MidgetError(f"{p}: reference track {i} needs a \"path\" and a list of \"beats\" (s)") from None
         if beats.ndim != 1 or not np.all(np.isfinite(beats)):
@@ -160,10 +204,13 @@ def load_reference(path) -> list[dict]:
 
 
 def evaluate_file(path, ref_beats, trackers: dict, window: float = WINDOW_S, skip: float = SKIP_S,
-                  tol: float = TEMPO_TOL) -> dict:
+                  tol: float = TEMPO_TOL, seconds: float | None = None) -> dict:
     """Run the frontend with each FeatureConfig of `trackers` ({name: cfg}) over an audio
-    file and score its beat flags against `ref_beats`: {name: score_track(...)}."""
+    file (its first `seconds` when given: a reference made on an excerpt) and score its beat
+    flags against `ref_beats`: {name: score_track(...)}."""
     audio, sr = load_audio(path)
+    if seconds is not None and seconds * sr < len(audio) - 0.5 * sr:      # an excerpt, not rounding
+        audio = audio[:int(round(seconds * sr))]
     out = {}
     for name, cfg in trackers.items():
         flags = MusicFrontend(cfg).extract(audio, sr)[:, column(cfg, BEAT_FLAG)]

@@ -246,10 +246,28 @@ class BeatPLL:
         self._level = 0.0                    # running peak level of accepted evidence
         self._miss = 0                       # beats since the last evidence
         self._disagree = 0                   # frames the tracker's period has disagreed
+        self._hold = None                    # (lo, hi) frames the period is held in (VJ controls)
 
     @property
     def locked(self) -> bool:
         return self.period > 0.0
+
+    # ------------------------------------------------------------ VJ controls (beatcontrol.py)
+
+    def reseed(self, period: float, next_beat: float) -> None:
+        """Lock afresh on a known clock: `period` frames, the next beat at frame `next_beat`."""
+        self.period = self._locked_period = float(period)
+        self._next, self._last = float(next_beat), float(next_beat) - float(period)
+        self._beats, self._pending = [], []
+        self._level, self._miss, self._disagree = 0.0, 0, 0
+
+    def hold(self, lo: float, hi: float) -> None:
+        """Keep the period within [lo, hi] frames; the tracker's tempo no longer relocks it."""
+        self._hold = (float(lo), float(hi))
+        self.period = min(max(self.period, lo), hi)
+
+    def release(self) -> None:
+        self._hold = None
 
     def update(self, d: float, tracker_period: float) -> tuple[bool, float]:
         self.frame += 1
@@ -344,6 +362,8 @@ class BeatPLL:
         else:
             shift = self.kp * e
             lo, hi = self._locked_period / (1 + self.max_change), self._locked_period * (1 + self.max_change)
+            if self._hold is not None:
+                lo, hi = self._hold
             self.period = min(max(self.period + self.ki * e, lo), hi)
         self._miss = 0
         self._move(shift)
@@ -372,6 +392,8 @@ class BeatPLL:
 
     def _check_tempo(self, tracker: float) -> None:
         """Lock afresh on the tracker's period when it disagrees for long and fits better."""
+        if self._hold is not None:
+            return
         if not (tracker > 1.0 and abs(self.period / tracker - 1.0) > self.switch_tol):
             self._disagree = 0
             return

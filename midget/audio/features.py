@@ -59,13 +59,19 @@ the training stage computes statistics and stores them with the model.
   phase, a flywheel, and re-locks on the first strong onset when the drums
   return; an off-beat lock is left when two halves of the last 8 beats
   agree on another phase. No flags before the loop locks (about 3 s).
+  `beat_tracker = "learned"` flags the beats of the learned clock
+  (midget/audio/beatlearn.py): a small causal net reads the frame's
+  log-mel bands and says how likely a beat lies in it; an online hidden
+  Markov model over beat period and position decodes that into flags, a
+  phase and a tempo (56-212 BPM), without aubio. No flags before 2 s.
 - ``beat_sin``, ``beat_cos``  the beat phase (from the last beat, phase 0, to
   the predicted next one, phase 1, at the end of the frame) as sin/cos of
   2 pi phase; both 0 before the first beat and while beat flags are held off
   by silence.
 - ``tempo``  the beat grid's BPM (aubio's estimate, folded up to at least
   `beat_bpm_min`) / 120 (0 before an estimate): see `bpm_of`. With the
-  "pll" tracker, the loop's period as BPM (0 until it locks).
+  "pll" tracker, the loop's period as BPM (0 until it locks); with
+  "learned", the decoder's (0 until its first flag).
 - ``tempo_conf`` aubio's tempo confidence.
 - ``tempogram_<bpm>`` causal tempogram: the normalised autocorrelation
   (mean removed over the window, divided by the lag-0 energy, so in [-1, 1])
@@ -90,6 +96,7 @@ import soxr
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy.signal import lfilter
 
+from midget.audio.beatlearn import LearnedBeat
 from midget.audio.beatphase import BandFlux, BeatGrid, BeatPLL, PowerFlux
 from midget.audio.io import RESAMPLE_QUALITY, load_audio
 from midget.config import FeatureConfig
@@ -106,7 +113,7 @@ MFCC_FILTERS = 40
 MFCC_LOG_FLOOR = 2e-42      # aubio's VERY_SMALL_NUMBER: log10 of the MFCC bands floors here
 BEAT_FLAG = "beat"
 ONSET_FLAG = "onset"
-BEAT_TRACKERS = ("grid", "pll")   # FeatureConfig.beat_tracker
+BEAT_TRACKERS = ("grid", "pll", "learned")   # FeatureConfig.beat_tracker
 
 
 # ---------------------------------------------------------------- names and layout
@@ -245,6 +252,12 @@ def to_float_mono(samples) -> np.ndarray:
     return np.ascontiguousarray(x, dtype=np.float32)
 
 
+def _phase_sin_cos(phase: float) -> tuple[float, float]:
+    if phase is None or not np.isfinite(phase):
+        return 0.0, 0.0
+    return float(np.sin(2.0 * np.pi * phase)), float(np.cos(2.0 * np.pi * phase))
+
+
 # ---------------------------------------------------------------- the frontend
 
 class MusicFrontend:
@@ -265,6 +278,9 @@ class MusicFrontend:
                               f"known: {', '.join(BEAT_TRACKERS)}")
         self.names = feature_names(cfg)
         self.dim = len(self.names)
+        # VJ overrides of the beat clock (tap tempo, an external clock: BeatControl); None:
+        # the tracker's flags as they are. Set it before pushing; reset() resets its state.
+        self.control = None
         self.fps = cfg.fps
         self._chroma_w = chroma_weights(cfg.sample_rate, cfg.win)
         self._bands, self._dct = band_weights(cfg)
@@ -298,10 +314,11 @@ class MusicFrontend:
         self._have_beat = False
         pll = cfg.beat_tracker == "pll"
         self._grid = BeatGrid(2, cfg.beat_phase_window, cfg.beat_phase_margin) \
-            if cfg.beat_phase_window > 0 and not pll else None
+            if cfg.beat_phase_window > 0 and cfg.beat_tracker == "grid" else None
         self._power_flux = PowerFlux(sr, cfg.win)
         self._pll = BeatPLL(cfg.fps) if pll else None
         self._band_flux = BandFlux(sr, cfg.win, cfg.fps) if pll else None
+        self._learned = LearnedBeat(cfg.fps, cfg.n_mels) if cfg.beat_tracker == "learned" else None
         self._onset_hold = int(np.ceil(self._onset.get_delay() / hop)) + 1
         self._beat_hold = int(round(cfg.beat_hold_s * cfg.fps))
         self._since_sound = 1 << 30                  # frames since the last non-silent one
@@ -317,6 +334,8 @@ class MusicFrontend:
         # row r: seg_c[r : r + W], the window lagged by max_lag - r (rows for lag_max .. lag_min)
         self._lag_windows = sliding_window_view(self._seg_c, self._tg_win)[:len(self._lags)]
         self.frames = 0                              # frames produced so far
+        if self.control is not None:
+            self.control.reset()
         self.samples_in = 0                          # input samples received (at the input rate)
         self.nonfinite = 0                           # non-finite input samples replaced by 0
         self._sr_in = None
@@ -442,9 +461,19 @@ class MusicFrontend:
             beat, phase = self._grid.update(self._power_flux(spec.norm), beat, period)
         elif self._pll is not None:
             beat, phase, bpm = self._pll_beat(spec.norm, bpm)
+        elif self._learned is not None:
+            beat, phase, bpm = self._learned.update(row[self._c_mel])
+        overridden = False
+        if self.control is not None:              # the VJ's overrides (midget/audio/beatcontrol.py)
+            beat, phase, bpm = self.control.frame(self.frames, self._grid or self._pll or self._learned,
+                                                  beat, phase, bpm)
+            overridden = self.control.active
         beat = beat and sounding
         self._have_beat |= beat
-        b_sin, b_cos = self._beat_phase(phase) if sounding else (0.0, 0.0)
+        if overridden:
+            b_sin, b_cos = _phase_sin_cos(phase) if sounding and self._have_beat else (0.0, 0.0)
+        else:
+            b_sin, b_cos = self._beat_phase(phase) if sounding else (0.0, 0.0)
         conf = float(self._tempo.get_confidence())
         c = self._c_scalar
         row[c:c + 8] = (rms_db, strength, float(onset), float(beat), b_sin, b_cos,
