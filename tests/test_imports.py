@@ -31,7 +31,7 @@ ROOMS = (
     # generation, and what runs it: the selfcheck, the precision check, the step benchmark
     ("generation", ("midget.generate", "midget.selfcheck", "midget.precision", "midget.bench")),
     # what trains models and runs generation to study them
-    ("training and studies", ("midget.train", "midget.distill", "midget.ablate")),
+    ("training and studies", ("midget.train", "midget.distill", "midget.ablate", "midget.retime")),
     # the composition root; `python -m midget` (midget/__main__.py) is its command line's entry point
     ("app", ("app", "midget.__main__")),
 )

@@ -1,7 +1,8 @@
 """`midget data synth`: write the built-in synthetic corpus (AIST++ layout);
 `midget data import-bvh`: import real motion capture as a corpus with music on its tempo map;
 `midget data import-dwm`: import Dance with Melody (real dance with its music) as a corpus;
-`midget data distill`: a model's own beat-guided dances as a corpus to fine-tune its GPT on."""
+`midget data distill`: a model's own beat-guided dances as a corpus to fine-tune its GPT on;
+`midget data retime`: real dance re-timed onto synthetic songs of any tempo (docs/retime.md)."""
 
 import time
 
@@ -26,6 +27,9 @@ def register(sub) -> None:
                    help="music styles to use (default: all)")
     s.add_argument("--workers", type=int, default=1,
                    help="processes rendering tracks in parallel (default 1)")
+    s.add_argument("--vigour", type=float, default=1.0, metavar="V",
+                   help="the dancers with a person's energy: moves V times bigger, arm work more "
+                   "(1-2; default 1: the built-in corpus, byte for byte; docs/synthetic-data.md)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=run_synth)
     b = dsub.add_parser(
@@ -80,6 +84,35 @@ def register(sub) -> None:
     d.add_argument("--no-real", action="store_true", help="train split: the guided dances only")
     d.add_argument("--quiet", action="store_true", help="no progress bar")
     d.set_defaults(func=run_distill)
+    r = dsub.add_parser(
+        "retime", help="real dance re-timed onto synthetic songs of every style (motion graph)",
+        description="Cut real dances at their own motion beats into a motion graph of beat-length "
+        "segments (joins scored by pose and velocity gaps), and for each synthetic song walk the "
+        "graph so that segment boundaries land on the song's beats, each segment time-warped by at "
+        "most --max-warp; joins are blended on SMPL's skeleton (bones exact, root continuous, the "
+        "foot lock's legs around each join). Writes an AIST++-layout corpus: motions/NAME.pkl, "
+        "wavs/MUSIC.wav, beats/NAME.json (the song's beats and the segments used), splits by song, "
+        "manifest.json with the corpus's figures. A source corpus's test and val dances are held "
+        "out: they give no segment. Rerunning continues an unfinished build; a finished one is "
+        "left as it is. docs/retime.md has the method and the figures.")
+    r.add_argument("sources", nargs="+", metavar="SOURCE",
+                   help="a corpus in the AIST++ layout with splits (e.g. from import-dwm / import-bvh), "
+                   "or a raw Dance with Melody folder or directory of SUBJECT_TRIAL.bvh files "
+                   "(imported into OUT/sources first)")
+    r.add_argument("--music", required=True, metavar="synthetic:N[xSECONDS]",
+                   help="the songs: N synthetic songs (the built-in music engine, styles in turn) of "
+                   "SECONDS each (default 32)")
+    r.add_argument("--out", required=True, help="output corpus directory (new, empty or an earlier build)")
+    r.add_argument("--styles", nargs="+", default=None, metavar="STYLE",
+                   help="music styles, used in turn (default: all seven)")
+    r.add_argument("--dancers", type=int, default=1, help="re-timed dances per song (default 1)")
+    r.add_argument("--seed", type=int, default=0, help="random seed of the songs and walks (default 0)")
+    r.add_argument("--max-warp", type=float, default=None,
+                   help="largest time warp of a segment, as a fraction (default 0.15: 0.85-1.15x)")
+    r.add_argument("--include-val", action="store_true",
+                   help="let the sources' val dances give segments too (their test dances never do)")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=run_retime)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
@@ -92,8 +125,9 @@ def run_synth(args) -> int:
             raise MidgetError(f"--styles: unknown style {bad[0]!r}; available: {', '.join(STYLES)}")
     t = time.perf_counter()
     out = generate_corpus(args.out, args.count, args.seconds, args.seed, styles=args.styles,
-                          progress=not args.quiet, workers=max(1, args.workers))
-    print(f"wrote {out}: {args.count} dances of {args.seconds:g} s in {time.perf_counter() - t:.1f} s")
+                          progress=not args.quiet, workers=max(1, args.workers), vigour=args.vigour)
+    vig = f" (vigour {args.vigour:g})" if args.vigour != 1.0 else ""
+    print(f"wrote {out}: {args.count} dances of {args.seconds:g} s{vig} in {time.perf_counter() - t:.1f} s")
     return 0
 
 
@@ -150,6 +184,35 @@ def run_distill(args) -> int:
                        progress=not args.quiet)
     print(f"wrote {args.out}: {len(m['guided'])} guided dances ({draws} draws a step) of {bundle.name}"
           f"{'' if args.no_real else ' beside the real train dances'}; {time.perf_counter() - t:.1f} s")
+    return 0
+
+
+def run_retime(args) -> int:
+    from dataclasses import replace
+
+    from midget.errors import MidgetError
+    from midget.retime import RetimeConfig, parse_music, retime_corpus
+
+    songs, seconds = parse_music(args.music)
+    cfg = RetimeConfig()
+    if args.max_warp is not None:
+        if not 0.0 < args.max_warp < 0.5:
+            raise MidgetError(f"--max-warp {args.max_warp:g}: expected a fraction between 0 and 0.5")
+        cfg = replace(cfg, max_warp=float(args.max_warp))
+    t = time.perf_counter()
+    m = retime_corpus(args.sources, args.out, songs, seconds, seed=args.seed, styles=args.styles,
+                      dancers=args.dancers, include_val=args.include_val, cfg=cfg, progress=not args.quiet)
+    s = m["summary"]
+    if m.get("unchanged"):
+        print(f"{m['out']}: already built with these arguments and sources ({s['dances']} dances, "
+              f"{s['hours']:.2f} h); left as it is")
+        return 0
+    pose, vel = s["join_pose_m_p50_p90_p99_max"], s["join_velocity_ms_p50_p90_p99_max"]
+    print(f"wrote {m['out']}: {s['dances']} dances, {s['hours']:.2f} h from {sum(i['dances'] for i in m['sources'])} "
+          f"source dances ({len(m['held_out'])} held out); {s['joins_per_minute']:.1f} joins a minute "
+          f"(pose gap p90 {pose[1] if pose else 0:.3f} m, velocity gap p90 {vel[1] if vel else 0:.3f} m/s); "
+          f"playback speed {s['speed_min_max'][0]:.3f}-{s['speed_min_max'][1]:.3f}; BA mean {s['ba_mean']:.3f}; "
+          f"{time.perf_counter() - t:.1f} s")
     return 0
 
 

@@ -15,6 +15,8 @@ turns bring the dancer back towards the front.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from midget.data.synth import body
@@ -80,6 +82,18 @@ def make_dancer(index: int, seed: int) -> Dancer:
                   snap=float(rng.uniform(1.0, 1.4)), fluid=float(rng.uniform(0.0, 0.2)),
                   down_on_beat=bool(rng.random() < 0.7), turnout=float(rng.uniform(0.08, 0.25)),
                   lead=1 if rng.random() < 0.6 else -1, prefs=prefs)
+
+
+ARM_VIGOUR = 1.2          # `vigorous`: the arms grow this much faster than the footwork
+
+
+def vigorous(dancer: Dancer, vigour: float) -> Dancer:
+    """The dancer with a person's energy (docs/synthetic-data.md, "Vigour"): every move's size
+    (knee bends, weight shifts, steps, travel, lifts) times `vigour`, the arm work times
+    1 + ARM_VIGOUR (vigour - 1) on top. vigour 1 is the dancer itself (the default corpus)."""
+    if vigour == 1.0:
+        return dancer
+    return replace(dancer, amp=dancer.amp * vigour, arm_amp=dancer.arm_amp * (1.0 + ARM_VIGOUR * (vigour - 1.0)))
 
 
 def _pick(rng, weights: dict[str, float]) -> str:

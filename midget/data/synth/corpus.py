@@ -31,6 +31,7 @@ from midget.errors import MidgetError
 VERSION = 2          # raised whenever the same arguments give other bytes (an old corpus is rewritten)
 FPS = 60
 N_DANCERS = 10
+MAX_VIGOUR = 2.0      # `generate_corpus(vigour=...)`: the largest accepted (measured up to it: docs/synthetic-data.md)
 _SUBDIRS = ("motions", "wavs", "beats", "splits")
 
 
@@ -117,14 +118,14 @@ def _prepare(out: Path, manifest: dict) -> bool:
 
 def _write_track(job) -> None:
     """Plan, render and dance one track; write its wav, pickles and beat files."""
-    out, seed, seconds, track, group = job
+    out, seed, seconds, track, group, vigour = job
     rng = np.random.default_rng([seed, track])
     plan = music.plan_track(music.STYLE_SPECS[group[0]["style"]], seconds, rng)
     audio, kicks = music.render_track(plan, rng)
     write_wav(out / "wavs" / f"{group[0]['music']}.wav", audio)
     n_frames = int(round(seconds * FPS))
     for r in group:
-        d = choreo.make_dancer(r["dancer"], seed)
+        d = choreo.vigorous(choreo.make_dancer(r["dancer"], seed), vigour)
         poses, root, log = choreo.dance(plan, d, np.random.default_rng([seed, track, 1000 + r["choreo"]]), n_frames)
         motion = {"smpl_poses": poses.astype(np.float64), "smpl_trans": root.astype(np.float64),
                   "smpl_scaling": np.array([1.0]), "smpl_loss": 0.0}
@@ -134,8 +135,10 @@ def _write_track(job) -> None:
 
 
 def generate_corpus(out_dir, count: int, seconds: float, seed: int, styles=None, progress: bool = True,
-                    dancers_per_track: int = 2, workers: int = 1) -> Path:
+                    dancers_per_track: int = 2, workers: int = 1, vigour: float = 1.0) -> Path:
     """Write `count` dances of `seconds` each (2 dancers a track by default) to `out_dir`.
+    `vigour` > 1: the dancers with a person's energy (`choreo.vigorous`; opt-in: at 1 the
+    corpus is the built-in one, byte for byte).
 
     Idempotent: a directory that already holds the corpus of these arguments is left as
     it is. `workers` > 1 renders tracks in that many processes (same bytes: every track
@@ -143,8 +146,12 @@ def generate_corpus(out_dir, count: int, seconds: float, seed: int, styles=None,
     """
     styles = _check_args(count, seconds, styles)
     out = Path(out_dir)
+    if not 1.0 <= float(vigour) <= MAX_VIGOUR:
+        raise MidgetError(f"--vigour must be between 1 and {MAX_VIGOUR:g}, got {vigour:g}")
     args = {"count": int(count), "seconds": float(seconds), "seed": int(seed), "styles": list(styles),
             "dancers_per_track": int(dancers_per_track)}
+    if vigour != 1.0:                      # the default corpus's manifest stays as it was
+        args["vigour"] = float(vigour)
     manifest = {"generator": "midget.data.synthetic", "version": VERSION, "args": args, "complete": False}
     if _prepare(out, manifest):
         return out
@@ -157,7 +164,7 @@ def generate_corpus(out_dir, count: int, seconds: float, seed: int, styles=None,
     by_track: dict[int, list[dict]] = {}
     for r in rows:
         by_track.setdefault(r["track"], []).append(r)
-    jobs = [(out, int(seed), float(seconds), track, group) for track, group in by_track.items()]
+    jobs = [(out, int(seed), float(seconds), track, group, float(vigour)) for track, group in by_track.items()]
     bar = progress_bar(n_tracks, progress)
     run_each(_write_track, jobs, workers, bar)
     bar.close()
