@@ -5,6 +5,7 @@ from dataclasses import replace
 import pytest
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 from midget.config import GPTConfig, preset
 from midget.errors import MidgetError
@@ -260,3 +261,26 @@ def test_bench_prints_the_weights_a_step_streams_and_their_memory_floor(capsys):
     [q] = bench_gpt(presets=("tiny",), steps=4, recompute_steps=2, threads=1, precision="int8")
     assert q["gpt_params"] == row["gpt_params"] and "GPT int8" in capsys.readouterr().out
     assert 0.25 * row["weights_mb"] < q["weights_mb"] < 0.35 * row["weights_mb"]
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_steps_large_linear_goes_another_way_to_the_same_product(threads):
+    from midget.models.gpt import STEP_MIN_WEIGHTS, STEP_ROWS, step_linear
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        torch.manual_seed(0)
+        layer = nn.Linear(768, 768)                        # 589,824 weights: over STEP_MIN_WEIGHTS
+        assert layer.weight.numel() >= STEP_MIN_WEIGHTS
+        x = torch.randn(1, STEP_ROWS, 768)                 # one dancer's step: 3 tokens
+        with torch.no_grad():
+            torch.testing.assert_close(step_linear(layer, x), layer(x), rtol=0, atol=1e-5)
+            layer.weight.mul_(2.0)                         # the copy follows a weight changed in place
+            torch.testing.assert_close(step_linear(layer, x), layer(x), rtol=0, atol=2e-5)
+            two = torch.randn(2, STEP_ROWS, 768)           # two dancers: nn.Linear's own path, bit for bit
+            assert torch.equal(step_linear(layer, two), layer(two))
+            small = nn.Linear(192, 768)                    # a small GPT's weights: its own path too
+            assert torch.equal(step_linear(small, x[..., :192]), small(x[..., :192]))
+    finally:
+        torch.set_num_threads(before)

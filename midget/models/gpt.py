@@ -104,6 +104,48 @@ class KVCache:
         return self.k[0].shape[0] if self.k else 0
 
 
+# One dancer's step multiplies S = 3 rows (2 with one code stream) by every weight matrix, and
+# a step of a large GPT is bound by reading its weights. At so few rows MKL's GEMM, nn.Linear's
+# path, reads an (out, in) weight at one core's pace however many threads torch has: the `paper`
+# GPT's step took as long at two threads as at one. Two other layouts read it faster: oneDNN's
+# (`to_mkldnn`), whose matrix-vector kernel splits the rows of the weight over the threads (1.7x
+# the step at two threads), and at one thread a contiguous (in, out) copy (1.15x). Both pay off
+# only where the weights stream from memory: a matrix of STEP_MIN_WEIGHTS or more elements (the
+# `small` GPT's, all in cache, are faster through nn.Linear), and only up to STEP_ROWS rows (from
+# 2 dancers on nn.Linear's path is as fast); training never takes this path. Figures: README,
+# "Performance"; bench: `midget bench gpt --presets paper --threads 1|2`.
+STEP_ROWS = 3
+STEP_MIN_WEIGHTS = 1 << 19
+ONEDNN = torch.backends.mkldnn.is_available()
+
+
+def step_linear(layer: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """layer(x) for a step's x (B, S, C): for a large float32 nn.Linear on the CPU and at most
+    STEP_ROWS rows, through a copy of its weight in the faster layout for the thread count (see
+    above), made on first use and again after the weight changes (an optimiser step, another
+    precision); otherwise layer(x) itself. The same product within float32 rounding."""
+    w = getattr(layer, "weight", None)
+    if (type(layer) is not nn.Linear or x.shape[0] * x.shape[1] > STEP_ROWS or w.numel() < STEP_MIN_WEIGHTS
+            or w.dtype != torch.float32 or w.device.type != "cpu" or torch.compiler.is_compiling()):
+        return layer(x)
+    rows = x.reshape(-1, x.shape[-1])                                                # (B S, in)
+    fresh = getattr(layer, "_step_key", None) == (w.data_ptr(), w._version)
+    if not fresh:
+        layer._step_copies, layer._step_key = {}, (w.data_ptr(), w._version)
+    copies = layer._step_copies
+    if ONEDNN and torch.get_num_threads() > 1:
+        if "onednn" not in copies:
+            copies["onednn"] = (w.detach().to_mkldnn(), None if layer.bias is None else layer.bias.detach().to_mkldnn())
+        y = torch._C._nn.mkldnn_linear(rows.to_mkldnn(), *copies["onednn"]).to_dense()  # (B S, out)
+    else:
+        if "t" not in copies:
+            copies["t"] = w.detach().t().contiguous()                                # (in, out)
+        y = rows @ copies["t"]                                                       # (B S, out)
+        if layer.bias is not None:
+            y += layer.bias
+    return y.view(*x.shape[:-1], -1)                                                 # (B, S, out)
+
+
 class Attention(nn.Module):
     def __init__(self, cfg: GPTConfig):
         super().__init__()
@@ -132,13 +174,13 @@ class Attention(nn.Module):
         """x (B, S, C): the new step's S tokens, written at `rows` (S,) of this layer's ring
         keys/values (B, H, SW, hd); cos/sin (1, hd): this step's phase; mask (1, SW)."""
         B, S, _ = x.shape
-        qkv = self.qkv(x).view(B, S, 3, self.n_head, self.head_dim)  # (B, S, 3, H, hd)
+        qkv = step_linear(self.qkv, x).view(B, S, 3, self.n_head, self.head_dim)  # (B, S, 3, H, hd)
         qkv = qkv.permute(2, 0, 3, 1, 4)                              # (3, B, H, S, hd)
         qk = rope(qkv[:2], cos, sin)                                  # (2, B, H, S, hd) rotated
         keys.index_copy_(2, rows, qk[1])
         values.index_copy_(2, rows, qkv[2])
         y = F.scaled_dot_product_attention(qk[0], keys, values, attn_mask=mask)  # (B, H, S, hd)
-        return self._merge(y)
+        return step_linear(self.proj, y.transpose(1, 2).reshape(B, S, -1))       # (B, S, C)
 
 
 class Block(nn.Module):
@@ -158,7 +200,8 @@ class Block(nn.Module):
 
     def step(self, x, keys, values, rows, cos, sin, mask):
         x = x + self.attn.step(self.ln1(x), keys, values, rows, cos, sin, mask)
-        return x + self.mlp(self.ln2(x))
+        up, act, down = self.mlp
+        return x + step_linear(down, act(step_linear(up, self.ln2(x))))
 
 
 class CrossCondGPT(nn.Module):
@@ -242,7 +285,7 @@ class CrossCondGPT(nn.Module):
         return music_in, up_in, down_in, up[:, 1:], (None if down is None else down[:, 1:])
 
     def _embed(self, music, up, down, style=None) -> torch.Tensor:
-        m = self.music_proj(music)                                     # (B, T, C)
+        m = step_linear(self.music_proj, music)                        # (B, T, C)
         if style is not None:                                          # (B,) or (B, T) style indices
             s = self.style_emb(style)                                  # (B, C) or (B, T, C)
             m = m + (s[:, None] if s.dim() == 2 else s)                # (B, T, C)
@@ -255,8 +298,8 @@ class CrossCondGPT(nn.Module):
     def _logits(self, h: torch.Tensor):
         """h (B, T, S, C) -> logits at the upper and lower tokens (lower: None with one stream)."""
         h = self.ln_f(h[:, :, 1:])                                     # (B, T, S-1, C)
-        down = self.head_down(h[:, :, 1]) if self.two_streams else None
-        return self.head_up(h[:, :, 0]), down                          # (B, T, K)
+        down = step_linear(self.head_down, h[:, :, 1]) if self.two_streams else None
+        return step_linear(self.head_up, h[:, :, 0]), down             # (B, T, K)
 
     def forward(self, music: torch.Tensor, up: torch.Tensor, down: torch.Tensor | None,
                 style: torch.Tensor | None = None):
