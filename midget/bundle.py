@@ -17,7 +17,6 @@ table); `load_bundle` takes a name or a path and its error lists the names.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import struct
 from dataclasses import dataclass, field
@@ -29,6 +28,7 @@ from safetensors.torch import load_file, save_file
 
 from midget import __version__
 from midget.audio.features import feature_dim
+from midget.checksum import sha256
 from midget.config import ModelConfig
 from midget.errors import MidgetError
 from midget.models.gpt import CrossCondGPT
@@ -176,14 +176,6 @@ def available() -> list[str]:
     if not WEIGHTS_DIR.is_dir():
         return []
     return sorted(p.name for p in WEIGHTS_DIR.iterdir() if (p / CONFIG_FILE).is_file())
-
-
-def sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def save_bundle(bundle: Bundle, directory) -> Path:

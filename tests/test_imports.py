@@ -13,8 +13,9 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 # and the rooms below, never from a room above. `midget` itself (its __init__: the version) is in
 # the lowest room; every other module must be named by a prefix of its own (test below).
 ROOMS = (
-    # configs, errors, devices and the generation options: read by everything, they read nothing
-    ("base", ("midget", "midget.errors", "midget.config", "midget.device", "midget.options")),
+    # configs, errors, devices, the generation options and file checksums: read by everything, they read nothing
+    ("base", ("midget", "midget.errors", "midget.config", "midget.device", "midget.options",
+              "midget.checksum")),
     # the skeleton, motions and their beats, the audio frontend and the beat clock on it
     # (beatguide: its beat inputs are what training windows and sessions share; humanoid: the
     # skeleton's pose retargeted to the humanoid T-pose and onto an avatar's bind pose)

@@ -45,13 +45,13 @@ double, one period for a tempo lock).
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from midget.checksum import sha256
 from midget.config import load_config
 from midget.errors import MidgetError
 
@@ -119,7 +119,7 @@ def save_activation(directory, cfg: ActivationConfig, tensors: dict, decoder: De
         raise MidgetError(f"beat activation: tensor {missing[0]!r} missing")
     save_file({k: np.ascontiguousarray(tensors[k], np.float32) for k in tensor_names(cfg)}, str(d / WEIGHTS_FILE))
     meta = {"format": FORMAT, "config": asdict(cfg), "decoder": asdict(decoder), "info": info or {},
-            "sha256": _sha256(d / WEIGHTS_FILE)}
+            "sha256": sha256(d / WEIGHTS_FILE)}
     (d / CONFIG_FILE).write_text(json.dumps(meta, indent=1) + "\n")
     return d
 
@@ -145,7 +145,7 @@ def load_activation(directory=None) -> tuple[ActivationConfig, DecoderConfig, di
     dec = load_config(DecoderConfig, meta.get("decoder"), f"{cpath}: decoder")
     if not wpath.is_file():
         raise MidgetError(f"{wpath}: the beat activation's weights are missing")
-    if _sha256(wpath) != meta.get("sha256"):
+    if sha256(wpath) != meta.get("sha256"):
         raise MidgetError(f"{wpath}: checksum mismatch (the file does not match {cpath.name})")
     try:
         tensors = load_file(str(wpath))
@@ -167,14 +167,6 @@ def expected_shapes(cfg: ActivationConfig) -> dict:
     for i in range(len(cfg.dilations)):
         shapes[f"block{i}.weight"], shapes[f"block{i}.bias"] = (c, c, 3), (c,)
     return {**shapes, "out.weight": (1, c), "out.bias": (1,)}
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 _SHIPPED: tuple | None = None
