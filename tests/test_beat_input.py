@@ -160,7 +160,7 @@ def test_cli_trains_a_gpt_with_beat_inputs_and_the_pll_tracker(tmp_path, capsys,
     assert b.cfg.gpt.beat_dim == BEAT_INPUTS and b.cfg.features.beat_tracker == "pll"
     audio, sr = click_track(100, 3.0, 44100)[0], 44100
     assert np.isfinite(generate(b, audio, sr, options=GenerationOptions(seed=0)).joints).all()
-    with pytest.raises(MidgetError, match="--beat-tracker must be one of grid, pll, got 'metronome'"):
+    with pytest.raises(MidgetError, match="--beat-tracker must be one of grid, pll, learned, got 'metronome'"):
         G.train_gpt(tmp_path / "vq", "synthetic:6x8", tmp_path / "x", steps=1, cache_dir=cache,
                     progress=False, beat_tracker="metronome")
 
