@@ -180,11 +180,6 @@ VMC_DEFAULT = Layout(tuple(b for b in BONES if b != "upperChest"))
 
 # ----------------------------------------------------------------------------- rotation helpers
 
-def _swing(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Minimal rotation (..., 3, 3) taking direction a onto direction b (not opposite)."""
-    return sk.swing_np(a, b)
-
-
 def _flat(v: np.ndarray) -> np.ndarray:
     """Unit horizontal part (..., 3) of directions v (y dropped)."""
     return sk.unit_np(v * np.array([1.0, 0.0, 1.0]))
@@ -221,9 +216,9 @@ def rest_corrections(layout: Layout = FULL) -> np.ndarray:
     for i, b in enumerate(layout.bones):
         if b in FEET:
             toe = JOINT[b.replace("Foot", "Toes")]
-            out[i] = _swing(TPOSE_AIM[b], _flat(SMPL_REST[toe] - SMPL_REST[JOINT[b]]))
+            out[i] = sk.swing_np(TPOSE_AIM[b], _flat(SMPL_REST[toe] - SMPL_REST[JOINT[b]]))
         elif (aim := layout.aim_joints(b)) is not None:
-            out[i] = _swing(TPOSE_AIM[b], SMPL_REST[aim[1]] - SMPL_REST[aim[0]])
+            out[i] = sk.swing_np(TPOSE_AIM[b], SMPL_REST[aim[1]] - SMPL_REST[aim[0]])
     out.flags.writeable = False
     return out
 
@@ -281,7 +276,7 @@ def humanoid_world(joints: np.ndarray, rotations: np.ndarray | None = None,
     want = joints[..., b, :] - joints[..., a, :]                               # (..., K, 3)
     aim = np.stack([TPOSE_AIM[layout.bones[i]] for i in idx])                  # (K, 3)
     have = sk.apply_np(h[..., idx, :, :], np.broadcast_to(aim, want.shape))     # (..., K, 3)
-    h[..., idx, :, :] = _swing(have, want) @ h[..., idx, :, :]
+    h[..., idx, :, :] = sk.swing_np(have, want) @ h[..., idx, :, :]
     return h
 
 
@@ -408,7 +403,7 @@ def _bind_corrections(rest: AvatarRest) -> np.ndarray:
     for i, b in enumerate(lay.bones):
         aim = rest.bind_aim(b)
         if aim is not None:
-            out[i] = _swing(aim, TPOSE_AIM[b])
+            out[i] = sk.swing_np(aim, TPOSE_AIM[b])
         elif b in _END:
             out[i] = out[lay.index(b.replace("Hand", "LowerArm"))]
     return out

@@ -121,50 +121,6 @@ class RetimeConfig:
     max_restarts: int = 10          # then starts again elsewhere, this often at most
 
 
-# ----------------------------------------------------------------------------- quaternions (w, x, y, z)
-
-def qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
-
-
-def qnormal(q: np.ndarray) -> np.ndarray:
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
-
-
-def qslerp(a: np.ndarray, b: np.ndarray, t) -> np.ndarray:
-    """Spherical interpolation from a to b (..., 4) by t (broadcast to (...,)), along the
-    shortest arc (b's sign flipped where a . b < 0)."""
-    t = np.asarray(t, dtype=np.float64)
-    d = (a * b).sum(-1)
-    b = np.where((d < 0)[..., None], -b, b)
-    d = np.abs(d).clip(max=1.0)
-    theta = np.arccos(d)
-    s = np.sin(theta)
-    small = s < 1e-6
-    safe = np.where(small, 1.0, s)
-    wa = np.where(small, 1.0 - t, np.sin((1.0 - t) * theta) / safe)
-    wb = np.where(small, t, np.sin(t * theta) / safe)
-    return qnormal(wa[..., None] * a + wb[..., None] * b)
-
-
-def yaw_quat(angle) -> np.ndarray:
-    """Rotations about +y by angle (...,) as quaternions (..., 4)."""
-    a = np.asarray(angle, dtype=np.float64) / 2
-    z = np.zeros_like(a)
-    return np.stack([np.cos(a), z, np.sin(a), z], -1)
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    return sk.quat_to_matrix(sk._t(q)).numpy()
-
-
-def matrix_to_quat(m: np.ndarray) -> np.ndarray:
-    return sk.matrix_to_quat(sk._t(m)).numpy()
-
-
 def yaw_of(root_rot: np.ndarray) -> np.ndarray:
     """Heading (...,) of root rotations (..., 3, 3): the angle about +y of the hips' axis (the
     rotation's x column on the floor), as `midget.metrics.energy.dance_pose` aligns a pose."""
@@ -202,7 +158,7 @@ class SourceDance:
     def from_smpl(name: str, style: str, poses: np.ndarray, trans: np.ndarray) -> "SourceDance":
         aa = np.asarray(poses, np.float64).reshape(len(poses), 24, 3)
         rot = sk.axis_angle_to_matrix_np(aa)                                  # (T, 24, 3, 3)
-        q = matrix_to_quat(rot)                                               # (T, 24, 4)
+        q = sk.matrix_to_quat_np(rot)                                               # (T, 24, 4)
         flip = np.cumsum(((q[1:] * q[:-1]).sum(-1) < 0).astype(np.int64), axis=0) % 2   # (T-1, 24)
         q[1:] = np.where(flip[..., None] == 1, -q[1:], q[1:])
         root = np.asarray(trans, np.float64)
@@ -219,7 +175,7 @@ class SourceDance:
         t = np.clip(np.asarray(t, np.float64), 0.0, len(self) - 1.0)
         i = np.minimum(np.floor(t).astype(np.int64), len(self) - 2)
         a = (t - i)[:, None]
-        q = qslerp(self.quats[i], self.quats[i + 1], np.broadcast_to(a, (len(t), 24)))
+        q = sk.slerp_quat_np(self.quats[i], self.quats[i + 1], np.broadcast_to(a, (len(t), 24)))
         return q, self.root[i] * (1 - a) + self.root[i + 1] * a
 
 
@@ -725,19 +681,19 @@ def render(graph: MotionGraph, segments: list[Segment], n_frames: int, cfg: Reti
                 # next beat: no blending motion near either beat (their motion beats stay put)
                 delay = min(cfg.knot_frames / 2, seg.fade / 4)
                 s = smoothstep((fb - seg.out[0] - delay) / (seg.fade - 2 * delay))
-                q[:w] = qslerp(qa, q[:w], np.broadcast_to(s[:, None], (w, 24)))
+                q[:w] = sk.slerp_quat_np(qa, q[:w], np.broadcast_to(s[:, None], (w, 24)))
                 r[:w] = ra * (1 - s[:, None]) + r[:w] * s[:, None]
                 windows.append((int(np.ceil(seg.out[0] + delay)), f0 + w))
             quats[f0:f1], root[f0:f1] = q, r
         prev = seg
-    return quat_to_matrix(quats), root, windows
+    return sk.quat_to_matrix_np(quats), root, windows
 
 
 def _placed(d: SourceDance, t: np.ndarray, yaw: float, shift) -> tuple[np.ndarray, np.ndarray]:
     """Source rotations and root at fractional frames t, turned by yaw about +y and shifted."""
     q, r = d.sample(t)
     q = q.copy()
-    q[:, 0] = qmul(yaw_quat(np.full(len(t), yaw)), q[:, 0])
+    q[:, 0] = sk.quat_mul_np(sk.yaw_quat_np(np.full(len(t), yaw)), q[:, 0])
     r = turn_y(r, yaw) + np.array([shift[0], 0.0, shift[1]])
     return q, r
 
@@ -763,9 +719,9 @@ def fix_feet(rot: np.ndarray, root: np.ndarray, windows: list[tuple[int, int]], 
         return rot, joints
     out = rot.copy()
     legs = list(LEG_JOINTS)
-    qa = matrix_to_quat(rot[use][:, legs])
-    qb = matrix_to_quat(locked[0][use][:, legs])
-    out[np.ix_(use, legs)] = quat_to_matrix(qslerp(qa, qb, np.broadcast_to(weight[use][:, None], qa.shape[:2])))
+    qa = sk.matrix_to_quat_np(rot[use][:, legs])
+    qb = sk.matrix_to_quat_np(locked[0][use][:, legs])
+    out[np.ix_(use, legs)] = sk.quat_to_matrix_np(sk.slerp_quat_np(qa, qb, np.broadcast_to(weight[use][:, None], qa.shape[:2])))
     return out, sk.fk_np(out, root)
 
 

@@ -232,6 +232,48 @@ def apply_np(m: np.ndarray, v: np.ndarray) -> np.ndarray:
     return (m @ v[..., None])[..., 0]
 
 
+def quat_to_matrix_np(q: np.ndarray) -> np.ndarray:
+    """(..., 4) quaternions (w, x, y, z) -> (..., 3, 3) rotations (float64)."""
+    return quat_to_matrix(_t(q)).numpy()
+
+
+def matrix_to_quat_np(m: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotations -> (..., 4) quaternions (w, x, y, z) (float64)."""
+    return matrix_to_quat(_t(m)).numpy()
+
+
+def quat_mul_np(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a b of (..., 4) quaternions (w, x, y, z)."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
+
+
+def slerp_quat_np(a: np.ndarray, b: np.ndarray, t) -> np.ndarray:
+    """Spherical interpolation from a to b (..., 4) by t (broadcast to (...,)), along the
+    shortest arc (b's sign flipped where a . b < 0)."""
+    t = np.asarray(t, dtype=np.float64)
+    d = (a * b).sum(-1)
+    b = np.where((d < 0)[..., None], -b, b)
+    d = np.abs(d).clip(max=1.0)
+    theta = np.arccos(d)
+    s = np.sin(theta)
+    small = s < 1e-6
+    safe = np.where(small, 1.0, s)
+    wa = np.where(small, 1.0 - t, np.sin((1.0 - t) * theta) / safe)
+    wb = np.where(small, t, np.sin(t * theta) / safe)
+    q = wa[..., None] * a + wb[..., None] * b
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def yaw_quat_np(angle) -> np.ndarray:
+    """Rotations about +y by angle (...,) as quaternions (..., 4) (w, x, y, z)."""
+    a = np.asarray(angle, dtype=np.float64) / 2
+    z = np.zeros_like(a)
+    return np.stack([np.cos(a), z, np.sin(a), z], -1)
+
+
 # ----------------------------------------------------------------------------- kinematics
 
 def fk(rotations: torch.Tensor, root_translation: torch.Tensor | None = None,
