@@ -26,14 +26,12 @@ import threading
 from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_server import BlockingOSCUDPServer
 
-from midget.audio.beatcontrol import NUDGE_S
+from midget.audio.beatcontrol import BUTTONS as CONTROL_BUTTONS
 from midget.errors import MidgetError
 
 RESOLUME_TEMPO = "/composition/tempocontroller/tempo"
 RESOLUME_BPM_RANGE = (20.0, 500.0)   # what Resolume Arena's normalised tempo parameter spans
-BUTTONS = {"beat": ("beat", None), "resync": ("beat", None), "tap": ("tap", None),
-           "earlier": ("nudge", -NUDGE_S), "later": ("nudge", NUDGE_S), "halve": ("scale", 0.5),
-           "double": ("scale", 2.0), "lock": ("lock", None), "reset": ("reset", None)}
+BUTTONS = {"beat": ("beat", None), "resync": ("beat", None), **CONTROL_BUTTONS}
 
 
 def parse_listen(spec: str) -> tuple[str, int]:

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from app.audio_input import open_live_source
 from app.engine import Engine
 from app.hud import HudState, beat_flash
-from midget.audio.beatcontrol import NUDGE_S
+from midget.audio.beatcontrol import BUTTONS
 from midget.bundle import available, load_bundle
 from midget.device import resolve_device
 from midget.errors import MidgetError
@@ -31,9 +31,9 @@ from midget.style import AUTO, check_style
 
 TEMP_STEP = 0.1
 # the beat clock's keys (app/window.py KEY_ACTIONS) -> BeatControl commands and their values
-CLOCK_KEYS = {"tap": ("tap", None), "nudge_earlier": ("nudge", -NUDGE_S), "nudge_later": ("nudge", NUDGE_S),
-              "halve": ("scale", 0.5), "double": ("scale", 2.0), "lock": ("lock", None),
-              "clock_reset": ("reset", None)}
+CLOCK_KEYS = {action: BUTTONS[button] for action, button in (
+    ("tap", "tap"), ("nudge_earlier", "earlier"), ("nudge_later", "later"), ("halve", "halve"),
+    ("double", "double"), ("lock", "lock"), ("clock_reset", "reset"))}
 
 
 @dataclass

@@ -47,6 +47,9 @@ KINDS = ("tap", "nudge", "scale", "lock", "reset", "bpm", "beat")
 SOURCES = ("tracker", "tapped", "external", "locked")
 TAP_GAP_S = 2.0           # a tap longer than this after the previous one starts a new count
 NUDGE_S = 0.01            # one nudge key press
+# The VJ's buttons (the window's keys, the OSC input's addresses) -> (command kind, value)
+BUTTONS = {"tap": ("tap", None), "earlier": ("nudge", -NUDGE_S), "later": ("nudge", NUDGE_S),
+           "halve": ("scale", 0.5), "double": ("scale", 2.0), "lock": ("lock", None), "reset": ("reset", None)}
 BPM_RANGE = (20.0, 400.0)  # external or tapped tempi outside this are refused
 
 
