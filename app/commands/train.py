@@ -87,6 +87,10 @@ def _stage1(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timing-weight", type=float, default=None, metavar="W",
                    help="weight of the timing term: the decoded motion's pauses against the real "
                         "ones' (dance-beat probability, docs/beat-model.md; default 0)")
+    p.add_argument("--root-frame", choices=("world", "heading"), default=None,
+                   help="with --pose rotations, the frame of the decoded root velocity: world (the "
+                        "default) or heading (along and across the pelvis's facing, so a step "
+                        "forward is the same code whatever way the dancer faces; docs/variety.md)")
     p.add_argument("--encoder-lookahead", action="store_true", default=None,
                    help="the encoder also sees the frames after each chunk (it only makes training "
                         "targets and seeds; the decoder stays causal, so live is unchanged)")
@@ -147,7 +151,7 @@ def run_vqvae(args) -> int:
                          augment=not args.no_augment, seed=args.seed, progress=not args.no_progress,
                          compile_model=args.compile, pose=args.pose, contact_weight=args.contact_weight,
                          encoder_lookahead=args.encoder_lookahead, timing_weight=args.timing_weight,
-                         time_limit=args.time_limit)
+                         time_limit=args.time_limit, root_frame=args.root_frame)
     if "mpjpe_mm" in result:
         print(f"step {result['step']}: val MPJPE {result['mpjpe_mm']:.1f} mm "
               f"(world {result['mpjpe_world_mm']:.1f} mm); model {result['weights']}")
@@ -195,7 +199,7 @@ def run_all(args) -> int:
                         cache_dir=args.cache, augment=not args.no_augment, seed=args.seed,
                         progress=not args.no_progress, compile_model=args.compile, pose=args.pose,
                         contact_weight=args.contact_weight, encoder_lookahead=args.encoder_lookahead,
-                        timing_weight=args.timing_weight)
+                        timing_weight=args.timing_weight, root_frame=args.root_frame)
         print(f"stage 1: val MPJPE {r.get('mpjpe_mm', float('nan')):.1f} mm")
     gpt_dir = out / "gpt"
     r = train_gpt(vq_dir, args.data, gpt_dir, lookahead=args.lookahead, steps=args.steps, batch=args.batch,
