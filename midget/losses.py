@@ -33,7 +33,8 @@ from midget import skeleton
 
 # ----------------------------------------------------------------------------- L_REC (Eq. 3)
 
-def _distance(a: torch.Tensor, b: torch.Tensor, kind: str) -> torch.Tensor:
+def distance(a: torch.Tensor, b: torch.Tensor, kind: str) -> torch.Tensor:
+    """L1 or L2 (mean squared) distance of two tensors."""
     if kind == "l1":
         return F.l1_loss(a, b)
     if kind == "l2":
@@ -47,10 +48,10 @@ def reconstruction_loss(pred: torch.Tensor, target: torch.Tensor, w_vel: float =
 
     Returns (total, {"pos", "vel", "acc"}) with the parts detached.
     """
-    pos = _distance(pred, target, kind)
+    pos = distance(pred, target, kind)
     vel_p, vel_t = pred[:, 1:] - pred[:, :-1], target[:, 1:] - target[:, :-1]  # (B, T-1, C)
-    vel = _distance(vel_p, vel_t, kind)
-    acc = _distance(vel_p[:, 1:] - vel_p[:, :-1], vel_t[:, 1:] - vel_t[:, :-1], kind)  # (B, T-2, C)
+    vel = distance(vel_p, vel_t, kind)
+    acc = distance(vel_p[:, 1:] - vel_p[:, :-1], vel_t[:, 1:] - vel_t[:, :-1], kind)  # (B, T-2, C)
     total = pos + w_vel * vel + w_acc * acc
     return total, {"pos": pos.detach(), "vel": vel.detach(), "acc": acc.detach()}
 

@@ -267,3 +267,18 @@ def test_reconstruction_loss_terms_known_answers():
     total, p = reconstruction_loss(target + 0.1 * t * t, target, w_vel=2.0, w_acc=3.0, kind="l2")
     assert p["acc"].item() == pytest.approx(0.2 ** 2, rel=1e-4)
     assert total.item() == pytest.approx(p["pos"].item() + 2 * p["vel"].item() + 3 * p["acc"].item(), rel=1e-5)
+
+
+def test_root_weight_adds_the_l1_of_the_root_velocity_slots_alone():
+    """w_root: the loss grows by w_root times the L1 of the x/z velocity slots (features 45 and
+    47), and an error only there is seen by that term at full size, by the 72-wide term at 2/72."""
+    plain, rooted = seeded_model(), seeded_model(tiny_cfg(w_root=2.0))
+    x = torch.randn(2, 64, 72, generator=torch.Generator().manual_seed(3))
+    out = plain(x)
+    out.recon = x.clone()
+    out.recon[..., [45, 47]] += 0.3                                  # the travel wrong, all else right
+    total0, p0 = plain.loss(out, x)
+    total1, p1 = rooted.loss(out, x)
+    assert "root" not in p0 and p1["root"].item() == pytest.approx(0.3, rel=1e-5)
+    assert p0["pos"].item() == pytest.approx(0.3 * 2 / 72, rel=1e-4)
+    assert (total1 - total0).item() == pytest.approx(2.0 * 0.3, rel=1e-4)

@@ -328,11 +328,16 @@ class MotionVQVAE(JointFeatures, nn.Module):
              rotations: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
         """Eq. 2 without the EMA term (it is not a gradient loss): L_REC + beta * L_COM; for a
         "rotations" model plus w_rot times the rotation term when the batch's local rotations
-        (B, T, 24, 3, 3) are given; plus w_contact times the foot-contact loss; plus w_timing times the timing term."""
+        (B, T, 24, 3, 3) are given; plus w_root times the root velocity term; plus w_contact times
+        the foot-contact loss; plus w_timing times the timing term."""
         cfg = self.cfg
         rec, parts = reconstruction_loss(out.recon.float(), x.float(), cfg.w_vel, cfg.w_acc, cfg.rec_loss)
         total = rec + cfg.beta * out.commit
         parts = dict(parts, rec=rec.detach(), commit=out.commit.detach())
+        if cfg.w_root > 0:  # the root's travel: its x/z velocity slots on their own
+            vel = W.UP_DIM + torch.tensor([0, 2], device=x.device)
+            root = losses.distance(out.recon.float()[..., vel], x.float()[..., vel], cfg.rec_loss)
+            total, parts["root"] = total + cfg.w_root * root, root.detach()
         if out.rotations is not None and rotations is not None and cfg.w_rot > 0:
             rot = losses.rotation_loss(out.rotations, rotations.to(out.rotations))
             total, parts["rot"] = total + cfg.w_rot * rot, rot.detach()
