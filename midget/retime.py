@@ -29,8 +29,8 @@ Method (Kim, Park, Shin 2003; ChoreoMaster 2021), on the project's skeleton:
    double (or 3/2) the song's tempo is played with two intervals a beat or one interval over two
    beats. The speed is the same on both sides of a segment boundary for `knot_frames`, so the
    motion beat there stays on the song's beat; a song beat inside a segment with no motion beat
-   of the source near it gets a brief slow-down (`dip_frames`, at most `dip_depth` deep, still
-   within the warp bounds), which makes one where the source's speed is flat enough.
+   of the source near it gets an accent: a brief slow-down (`dip_frames` wide, `dip_depth` deep,
+   no net shift), which makes a motion beat there.
    Each choice is drawn (softmax at `temperature`) from its cost: the join, the warp, song beats
    a segment leaves without a motion beat, reuse of source beats in the same walk, leaving the
    floor's circle (`floor_radius`) and a source style the song's style does not prefer
@@ -112,8 +112,10 @@ class RetimeConfig:
     blend_frames: int = 45          # a join's crossfade: its segment's first song beat, at most this
     knot_frames: float = 12.0       # output frames each side of a knot played at the knot's speed
     step_weight: float = 1.0        # cost of an 8 % change of speed from one segment to the next
-    dip_frames: float = 5.0         # a song beat inside a segment with no motion beat near it gets a
-    dip_depth: float = 0.25         # slow-down this wide (output frames) and at most this deep
+    dip_frames: float = 5.0         # a song beat inside a segment with no motion beat near it gets an
+    dip_depth: float = 0.5          # accent this wide (output frames): the playback speed falls to
+                                    # (1 - depth) of the segment's there and rises to (1 + 0.446 depth)
+                                    # each side, no net shift; the segment's warp stays within max_warp
     dip_tolerance: float = 4.0      # frames: a motion beat this near a song beat needs no dip
     foot_after: int = 36            # the foot lock's legs are kept this long after a crossfade
     self_gap: int = 30              # frames: a node's neighbours in its own dance are further away
@@ -352,18 +354,21 @@ class Segment:
 
     def dip(self, cfg: "RetimeConfig") -> float:
         """The depth a of the segment's dips: the playback speed there falls to mid (1 - a) and
-        rises to at most mid (1 + 0.446 a) each side, kept within the warp bounds."""
-        if not self.dips:
-            return 0.0
-        mid = self.mid_rate(cfg)
-        lo, hi = 1.0 - cfg.max_warp, 1.0 + cfg.max_warp
-        return float(max(0.0, min(cfg.dip_depth, 1.0 - lo / mid, (hi / mid - 1.0) / DIP_RISE)))
+        rises to at most mid (1 + 0.446 a) each side (an accent on the song's beat: a brief
+        slow-down with no net shift, so it does not count against the warp, `warp_range`)."""
+        return float(cfg.dip_depth) if self.dips else 0.0
+
+    def warp_range(self, cfg: "RetimeConfig") -> tuple[float, float]:
+        """The slowest and fastest time scale of the segment: its knots and its middle."""
+        v = [self.rate_in, self.rate_out, self.mid_rate(cfg)]
+        return min(v), max(v)
 
     def speed_range(self, cfg: "RetimeConfig") -> tuple[float, float]:
-        """The slowest and fastest playback speed of the segment (knots, middle, dips)."""
-        mid, a = self.mid_rate(cfg), self.dip(cfg)
-        v = [self.rate_in, self.rate_out, mid * (1 - a), mid * (1 + DIP_RISE * a)]
-        return min(v), max(v)
+        """The slowest and fastest playback speed of the segment (knots, middle, dips), sampled
+        four times a frame."""
+        t = np.linspace(self.out[0], self.out[1], int(4 * (self.out[1] - self.out[0])) + 2)
+        v = np.diff(self.source_time(t, cfg)) / np.diff(t)
+        return float(v.min()), float(v.max())
 
     @property
     def rate(self) -> float:
@@ -784,6 +789,7 @@ def _segment_rows(graph: MotionGraph, segments: list[Segment], n_frames: int, cf
         row = {"source": graph.dances[s.dance].name, "source_frames": list(s.src),
                "frames": [round(s.out[0], 3), round(s.out[1], 3)], "song_beats": list(s.beats),
                "speed": [round(s.rate_in, 5), round(s.mid_rate(cfg), 5), round(s.rate_out, 5)],
+               "warp_range": [round(v, 5) for v in s.warp_range(cfg)],
                "speed_range": [round(v, 5) for v in s.speed_range(cfg)], "dips": [round(b, 3) for b in s.dips]}
         if s.join is not None:
             row["join"] = s.join
@@ -922,8 +928,9 @@ def retime_corpus(sources, out_dir, songs: int, seconds: float = 32.0, seed: int
 
 
 def summarise(out: Path, names: list[str]) -> dict:
-    """The corpus's figures from its beats files: hours, joins (per minute, gaps), warps, BA."""
-    ba, slide, joins_p, joins_v, warps, frames, bone = [], [], [], [], [], 0, []
+    """The corpus's figures from its beats files: hours, joins (per minute, gaps), warps (knots and
+    middles) and playback speeds (with the dips), BA."""
+    ba, slide, joins_p, joins_v, warps, speeds, frames, bone = [], [], [], [], [], [], 0, []
     for n in names:
         meta = json.loads((out / "beats" / f"{n}.json").read_text())
         rt = meta["retime"]
@@ -933,7 +940,8 @@ def summarise(out: Path, names: list[str]) -> dict:
         bone.append(rt["bone_cv_max"])
         frames += int(round(meta["seconds"] * FPS))
         for s in rt["segments"]:
-            warps += s["speed_range"]
+            warps += s["warp_range"]
+            speeds += s["speed_range"]
             if "join" in s:
                 joins_p.append(s["join"]["pose"])
                 joins_v.append(s["join"]["velocity"])
@@ -942,7 +950,8 @@ def summarise(out: Path, names: list[str]) -> dict:
     return {"dances": len(names), "hours": round(minutes / 60, 3), "joins": len(joins_p),
             "joins_per_minute": round(len(joins_p) / minutes, 2) if minutes else 0.0,
             "join_pose_m_p50_p90_p99_max": pct(joins_p), "join_velocity_ms_p50_p90_p99_max": pct(joins_v),
-            "speed_min_max": [round(min(warps), 4), round(max(warps), 4)] if warps else [],
+            "warp_min_max": [round(min(warps), 4), round(max(warps), 4)] if warps else [],
+            "speed_min_max": [round(min(speeds), 4), round(max(speeds), 4)] if speeds else [],
             "ba_mean": round(float(np.mean(ba)), 4), "ba_min": round(float(np.min(ba)), 4),
             "toe_slide_mean": round(float(np.mean(slide)), 4) if slide else None,
             "bone_cv_max": float(np.max(bone))}

@@ -14,7 +14,7 @@ from midget import skeleton as sk
 from midget.beats import beat_align_by_shift, clip_to_motion
 from midget.data.aistpp import write_splits
 from midget.errors import MidgetError
-from midget.retime import (RetimeConfig, build_graph, load_sources, make_song, parse_music, retime_corpus,
+from midget.retime import (DIP_RISE, RetimeConfig, build_graph, load_sources, make_song, parse_music, retime_corpus,
                            retime_dance, song_grid)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -80,15 +80,27 @@ def test_segments_run_from_motion_beat_to_song_beat(dances, graph):
             np.testing.assert_allclose(ends, s.src, atol=1e-6)           # played exactly onto the beats
 
 
-def test_playback_speed_stays_within_the_warp(dances):
+def test_playback_speed_stays_within_the_warp_and_dips_on_inner_beats(dances):
+    """Knots and middle within 1 +- max_warp; a dip takes mid depth off the speed on its song
+    beat and adds at most mid 0.446 depth each side (a little more where two dips are near)."""
     lo, hi = 1 - CFG.max_warp, 1 + CFG.max_warp
+    dipped = 0
     for _, _, d in dances:
         for s in d["segments"]:
-            a, b = s.speed_range(CFG)
+            a, b = s.warp_range(CFG)
             assert lo - 1e-9 <= a <= b <= hi + 1e-9
-            t = np.linspace(s.out[0], s.out[1], 400)
-            speed = np.diff(s.source_time(t, CFG)) / np.diff(t)          # source frames per output frame
-            assert lo - 2e-3 <= speed.min() and speed.max() <= hi + 2e-3
+            slow, fast = s.speed_range(CFG)
+            mid, depth = s.mid_rate(CFG), s.dip(CFG)
+            assert depth == (CFG.dip_depth if s.dips else 0.0)
+            assert a - mid * depth - 2e-3 <= slow and fast <= b + mid * DIP_RISE * depth + 1e-2
+            tau = s.knot_frames(CFG)
+            for beat in s.dips:              # alone in the middle: the speed there is mid (1 - depth)
+                alone = all(abs(beat - other) > 6 * CFG.dip_frames for other in s.dips if other != beat)
+                if alone and s.out[0] + tau + 3 * CFG.dip_frames < beat < s.out[1] - tau - 3 * CFG.dip_frames:
+                    at = s.source_time(np.array([beat - 1e-3, beat + 1e-3]), CFG)
+                    np.testing.assert_allclose((at[1] - at[0]) / 2e-3, mid * (1 - depth), rtol=1e-3)
+                    dipped += 1
+    assert dipped > 0
 
 
 def test_bones_are_smpl_bones_and_the_root_is_continuous(dances):

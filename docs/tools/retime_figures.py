@@ -10,7 +10,7 @@ more than 10 cm RMS, 4 s-window pose spread), jitter and toe sliding (midget/met
 mean of the dances', and pooled over every toe step on the floor), per style for the re-timed
 and the synthetic corpora; for the re-timed corpus also BA against its song's beats at the true
 time and moved by half a beat (chance), BA split into song beats at segment boundaries and
-inside segments, the playback speeds, the joins, and the toe sliding of the source frames it
+inside segments, the warps (knots and middles) and the playback speeds (with the dips), the joins, and the toe sliding of the source frames it
 plays. Prints a JSON object.
 """
 
@@ -59,7 +59,7 @@ def played_source_slide(root: Path, sources: list[Path]) -> float:
 
 def corpus_figures(root: Path, with_ba: bool = False, by_style: bool = False) -> dict:
     ds = AISTDataset(root)
-    rows, slide, ba0, ba_half, warp, joins, dips = [], [], [], [], [], [], 0
+    rows, slide, ba0, ba_half, warp, speeds, joins, dips = [], [], [], [], [], [], [], 0
     kinds = {"boundary": [], "inner": []}
     pooled = [0.0, 0]
     for name in ds.names("all"):
@@ -85,7 +85,8 @@ def corpus_figures(root: Path, with_ba: bool = False, by_style: bool = False) ->
                 near = np.exp(-np.min(np.abs(m - b)) ** 2 / 18.0) if len(m) else 0.0
                 kinds["boundary" if np.min(np.abs(starts - b)) <= 0.5 else "inner"].append(near)
             for s in segs:
-                warp += s["speed_range"]
+                warp += s.get("warp_range", s["speed_range"])   # knots and middle (older corpora: with dips)
+                speeds += s["speed_range"]
                 dips += len(s["dips"])
                 if "join" in s:
                     joins.append(s["join"])
@@ -102,8 +103,9 @@ def corpus_figures(root: Path, with_ba: bool = False, by_style: bool = False) ->
         out.update(ba=round(float(np.mean(ba0)), 4), ba_half_beat_shift=round(float(np.mean(ba_half)), 4),
                    ba_p10=round(float(np.percentile(ba0, 10)), 4),
                    ba_by_beat={k: [len(v), round(float(np.mean(v)), 4)] for k, v in kinds.items()},
-                   speed_p1_p99=[round(float(x), 4) for x in np.percentile(warp, [1, 99])],
-                   speed_min_max=[round(min(warp), 4), round(max(warp), 4)], dips=dips,
+                   warp_min_max=[round(min(warp), 4), round(max(warp), 4)],
+                   speed_p1_p99=[round(float(x), 4) for x in np.percentile(speeds, [1, 99])],
+                   speed_min_max=[round(min(speeds), 4), round(max(speeds), 4)], dips=dips,
                    joins=len(joins), joins_out_of_bound=sum(1 for x in joins if x.get("out_of_bound")),
                    join_pose_p50_p90_max=[round(float(x), 4) for x in
                                           np.percentile([x["pose"] for x in joins], [50, 90, 100])],
