@@ -135,6 +135,8 @@ def _check(args) -> None:
         raise MidgetError(f"--beat-weight must be 0 or more, got {args.beat_weight}")
     if getattr(args, "contact_weight", None) is not None and args.contact_weight < 0:
         raise MidgetError(f"--contact-weight must be 0 or more, got {args.contact_weight}")
+    if getattr(args, "root_frame", None) == "heading" and args.pose != "rotations":
+        raise MidgetError("--root-frame heading needs --pose rotations (the pelvis's facing turns it)")
     for flag in ("timing_weight", "root_weight"):
         w = getattr(args, flag, None)
         if w is not None and not w >= 0:
