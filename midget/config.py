@@ -79,9 +79,6 @@ class VQVAEConfig:
                                # probability (losses.dance_beat_probability) against the real one's
     w_root: float = 0.0        # weight of an L1 term on the root's x/z velocity slots alone (2 of
                                # the 72 features: without it the codes leave the travel out)
-    root_frame: str = "world"  # "rotations": the frame of the decoded root velocity, "world" or
-                               # "heading" (along and across the decoded pelvis's facing, turned
-                               # into the world by it: a step forward is one code whatever the heading)
 
 
 @dataclass(frozen=True)

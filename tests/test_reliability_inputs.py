@@ -465,8 +465,6 @@ def test_full_disk_leaves_no_half_written_output(bundle_dir, tmp_path, full_disk
      "train vqvae: argument --preset: invalid choice: 'huge'"),
     (["train", "vqvae", "--data", "aistpp:{tmp}/none", "--out", "{tmp}/r", "--steps", "0"], "--steps must be at least 1"),
     (["train", "vqvae", "--data", "synthetic", "--out", "{tmp}/r", "--root-weight", "nan"], "--root-weight must be 0 or more, got nan"),
-    (["train", "vqvae", "--data", "synthetic", "--out", "{tmp}/r", "--root-frame", "heading"],
-     "--root-frame heading needs --pose rotations"),
     (["soak", "--hours", "1", "--preset", "huge"], "soak: argument --preset: invalid choice: 'huge'"),
     (["soak", "--hours", "0"], "--hours must be in (0, 1000]"),
     (["soak", "--hours", "1", "--seed", "-1"], "--seed must be 0 or more"),

@@ -140,11 +140,11 @@ def test_every_decode_path_keeps_smpl_bone_lengths_with_random_weights(two_codeb
     assert_smpl_bones(frames)
 
 
-@pytest.mark.parametrize("two_codebooks,root_frame", [(True, "world"), (False, "world"), (True, "heading")])
-def test_streaming_decode_equals_full_causal_decode(two_codebooks, root_frame):
+@pytest.mark.parametrize("two_codebooks", [True, False])
+def test_streaming_decode_equals_full_causal_decode(two_codebooks):
     """As the joints model's test (tests/test_vqvae.py): the streaming step against the full
     causal decode, joints within 1e-5 m, and the rotations the step keeps equal the full decode's."""
-    vq = seeded_rig(two_codebooks, root_frame=root_frame)
+    vq = seeded_rig(two_codebooks)
     g = torch.Generator().manual_seed(1)
     k = vq.cfg.n_codes
     cu = torch.randint(k, (3, 12), generator=g)
@@ -166,32 +166,6 @@ def test_streaming_decode_equals_full_causal_decode(two_codebooks, root_frame):
     assert torch.equal(cand.select(torch.tensor([5, 0])).rotations, state.rotations[[2, 0]])
 
 
-def test_heading_root_frame_moves_the_root_along_the_pelvis_facing():
-    """root_frame "heading": the decoded root slot is (across, y, along) the pelvis's facing. A
-    pelvis turned by yaw a stepping 1 cm a frame along its facing travels along (sin a, cos a);
-    across its facing, along (cos a, -sin a); the pose itself is the world-frame model's."""
-    world, heading = seeded_rig(), seeded_rig(root_frame="heading")
-    heading.load_state_dict(world.state_dict())
-    angle = torch.tensor([0.0, 0.5, 2.0, -2.5])                                  # (4,) one yaw a window
-    rot = torch.eye(3).repeat(4, 8, 24, 1, 1)                                    # (4, 8, 24, 3, 3)
-    rot[:, :, 0] = sk.yaw_matrix(angle)[:, None]
-    d6 = sk.matrix_to_6d(rot) - torch.tensor(sk.IDENTITY_6D)                     # (4, 8, 24, 6)
-    lo = W.UP_DIM
-    for step, direction in (((0.0, 0.01), (angle.sin(), angle.cos())), ((0.01, 0.0), (angle.cos(), -angle.sin()))):
-        raw_root = torch.tensor([step[0], 0.9, step[1]]).expand(4, 8, 3)           # metres a frame
-        root = (raw_root - heading.feat_mean[lo:lo + 3]) / heading.feat_std[lo:lo + 3]
-        y = torch.cat([d6[:, :, list(sk.UPPER)].flatten(-2), root, d6[:, :, list(sk.LOWER)].flatten(-2)], -1)
-        joints = heading.features_to_joints(heading._pose(y)[0])                    # (4, 8, 24, 3)
-        travel = joints[:, -1, 0] - joints[:, 0, 0]                               # 7 frames of 1 cm
-        torch.testing.assert_close(travel[:, [0, 2]], 0.07 * torch.stack(direction, -1), atol=1e-5, rtol=0)
-        rel = lambda m: (lambda j: j - j[..., :1, :])(m.features_to_joints(m._pose(y)[0]))
-        torch.testing.assert_close(rel(heading), rel(world), atol=1e-6, rtol=0)
-    with pytest.raises(MidgetError, match="root_frame"):
-        MotionVQVAE(dataclasses.replace(preset("tiny").vqvae, root_frame="heading"))   # joints pose
-    with pytest.raises(MidgetError, match="root_frame"):
-        MotionVQVAE(rig_cfg(root_frame="body"))
-
-
 def test_pose_switch_is_checked_and_old_configs_load_as_joints():
     with pytest.raises(MidgetError, match="vqvae.pose"):
         MotionVQVAE(dataclasses.replace(preset("tiny").vqvae, pose="quaternions"))
@@ -199,10 +173,10 @@ def test_pose_switch_is_checked_and_old_configs_load_as_joints():
     with pytest.raises(MidgetError, match="needs the VQ-VAE"):
         build_vqvae(cfg)
     saved = preset("tiny").to_dict()
-    for key in ("pose", "w_rot", "w_contact", "root_frame"):
+    for key in ("pose", "w_rot", "w_contact", "w_root"):
         del saved["vqvae"][key]
     old = load_config(ModelConfig, saved)
-    assert (old.vqvae.pose, old.vqvae.w_contact, old.vqvae.root_frame) == ("joints", 0.0, "world")
+    assert (old.vqvae.pose, old.vqvae.w_contact, old.vqvae.w_root) == ("joints", 0.0, 0.0)
     vq = MotionVQVAE(old.vqvae)
     assert vq.up.decoder.conv_out.out_channels == 45 and vq.down.decoder.conv_out.out_channels == 27
 

@@ -90,10 +90,6 @@ def _stage1(p: argparse.ArgumentParser) -> None:
     p.add_argument("--root-weight", type=float, default=None, metavar="W",
                    help="weight of an L1 term on the root's x/z velocity alone: the dancer's travel "
                         "over the floor, which the codes otherwise leave out (docs/variety.md; default 0)")
-    p.add_argument("--root-frame", choices=("world", "heading"), default=None,
-                   help="with --pose rotations, the frame of the decoded root velocity: world (the "
-                        "default) or heading (along and across the pelvis's facing, so a step "
-                        "forward is the same code whatever way the dancer faces; docs/variety.md)")
     p.add_argument("--encoder-lookahead", action="store_true", default=None,
                    help="the encoder also sees the frames after each chunk (it only makes training "
                         "targets and seeds; the decoder stays causal, so live is unchanged)")
@@ -135,8 +131,6 @@ def _check(args) -> None:
         raise MidgetError(f"--beat-weight must be 0 or more, got {args.beat_weight}")
     if getattr(args, "contact_weight", None) is not None and args.contact_weight < 0:
         raise MidgetError(f"--contact-weight must be 0 or more, got {args.contact_weight}")
-    if getattr(args, "root_frame", None) == "heading" and args.pose != "rotations":
-        raise MidgetError("--root-frame heading needs --pose rotations (the pelvis's facing turns it)")
     for flag in ("timing_weight", "root_weight"):
         w = getattr(args, flag, None)
         if w is not None and not w >= 0:
@@ -158,7 +152,7 @@ def run_vqvae(args) -> int:
                          augment=not args.no_augment, seed=args.seed, progress=not args.no_progress,
                          compile_model=args.compile, pose=args.pose, contact_weight=args.contact_weight,
                          encoder_lookahead=args.encoder_lookahead, timing_weight=args.timing_weight,
-                         time_limit=args.time_limit, root_frame=args.root_frame, root_weight=args.root_weight)
+                         time_limit=args.time_limit, root_weight=args.root_weight)
     if "mpjpe_mm" in result:
         print(f"step {result['step']}: val MPJPE {result['mpjpe_mm']:.1f} mm "
               f"(world {result['mpjpe_world_mm']:.1f} mm); model {result['weights']}")
@@ -206,8 +200,7 @@ def run_all(args) -> int:
                         cache_dir=args.cache, augment=not args.no_augment, seed=args.seed,
                         progress=not args.no_progress, compile_model=args.compile, pose=args.pose,
                         contact_weight=args.contact_weight, encoder_lookahead=args.encoder_lookahead,
-                        timing_weight=args.timing_weight, root_frame=args.root_frame,
-                        root_weight=args.root_weight)
+                        timing_weight=args.timing_weight, root_weight=args.root_weight)
         print(f"stage 1: val MPJPE {r.get('mpjpe_mm', float('nan')):.1f} mm")
     gpt_dir = out / "gpt"
     r = train_gpt(vq_dir, args.data, gpt_dir, lookahead=args.lookahead, steps=args.steps, batch=args.batch,

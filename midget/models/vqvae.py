@@ -74,7 +74,6 @@ from midget.models.quantizer import EMACodebook
 from midget.models.stream_decoder import StackedDecoder
 
 POSES = ("joints", "rotations")
-ROOT_FRAMES = ("world", "heading")
 ROT_UP_DIM = 6 * len(sk.UPPER)          # 90: the upper joints' local rotations
 ROT_DOWN_DIM = 3 + 6 * len(sk.LOWER)    # 57: root velocity x/z and height, the lower joints' rotations
 _ROT_SLOT = [(list(sk.UPPER) + list(sk.LOWER)).index(j) for j in range(sk.NUM_JOINTS)]  # joint -> 6D slot
@@ -218,15 +217,6 @@ class DecoderState:
                             [None if h is None else h.index_select(1, rows) for h in self.held], rot)
 
 
-def _heading_to_world(root: torch.Tensor, forward: torch.Tensor) -> torch.Tensor:
-    """Root slots (..., 3) = (across, y, along) the facing -> (vx, y, vz) in the world, turned about
-    y by the heading of `forward` (..., 3), the pelvis's +z axis: along goes to the facing's x/z."""
-    n = forward[..., 0].hypot(forward[..., 2]).clamp_min(1e-6)          # (...,)
-    s, c = forward[..., 0] / n, forward[..., 2] / n                      # sin, cos of the heading
-    across, along = root[..., 0], root[..., 2]
-    return torch.stack([c * across + s * along, root[..., 1], c * along - s * across], -1)  # (..., 3)
-
-
 @dataclass
 class VQOutput:
     recon: torch.Tensor        # (B, T, 72) normalised features
@@ -285,9 +275,6 @@ class MotionVQVAE(JointFeatures, nn.Module):
             raise MidgetError(f"vqvae.codebook_init: expected 'kmeans++' or 'random', got {cfg.codebook_init!r}")
         if cfg.pose not in POSES:
             raise MidgetError(f"vqvae.pose: expected 'joints' or 'rotations', got {cfg.pose!r}")
-        if cfg.root_frame not in ROOT_FRAMES or (cfg.root_frame == "heading" and cfg.pose != "rotations"):
-            raise MidgetError(f"vqvae.root_frame: expected 'world', or 'heading' with pose 'rotations'; "
-                              f"got {cfg.root_frame!r} with pose {cfg.pose!r}")
         self.cfg = cfg
         self.two_codebooks = two_codebooks
         rigged = cfg.pose == "rotations"
@@ -335,7 +322,7 @@ class MotionVQVAE(JointFeatures, nn.Module):
         total = rec + cfg.beta * out.commit
         parts = dict(parts, rec=rec.detach(), commit=out.commit.detach())
         if cfg.w_root > 0:  # the root's travel: its x/z velocity slots on their own
-            vel = W.UP_DIM + torch.tensor([0, 2], device=x.device)
+            vel = slice(W.UP_DIM, W.UP_DIM + 3, 2)                     # features 45 and 47: vx, vz
             root = losses.distance(out.recon.float()[..., vel], x.float()[..., vel], cfg.rec_loss)
             total, parts["root"] = total + cfg.w_root * root, root.detach()
         if out.rotations is not None and rotations is not None and cfg.w_rot > 0:
@@ -373,8 +360,6 @@ class MotionVQVAE(JointFeatures, nn.Module):
             rel = sk.fk_levels(rot)                                                # (..., 24, 3), root at 0
             lo = W.UP_DIM
             root = root * self.feat_std[lo:lo + 3] + self.feat_mean[lo:lo + 3]     # (..., 3) = (vx, y, vz)
-            if self.cfg.root_frame == "heading":
-                root = _heading_to_world(root, rot[..., 0, :, 2])
             raw = torch.cat([root[..., None, :], rel[..., 1:, :]], -2)             # (..., 24, 3)
             return self.normalisation.apply(W.raw_to_features(raw)), rot
 

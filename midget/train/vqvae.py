@@ -54,11 +54,11 @@ def build(preset_name: str, data: str, out, steps: int | None = None, batch: int
           seed: int | None = None, ablation: AblationConfig | None = None, compile_model: bool = False,
           pose: str | None = None, contact_weight: float | None = None,
           encoder_lookahead: bool | None = None, timing_weight: float | None = None,
-          root_frame: str | None = None, root_weight: float | None = None) -> Run:
+          root_weight: float | None = None) -> Run:
     cfg = preset(preset_name)
     tc = L.dataclass_replace(cfg.vqvae_train, steps=steps, batch=batch, seed=seed)
     vc = L.dataclass_replace(cfg.vqvae, pose=pose, w_contact=contact_weight, encoder_lookahead=encoder_lookahead,
-                             w_timing=timing_weight, root_frame=root_frame, w_root=root_weight)
+                             w_timing=timing_weight, w_root=root_weight)
     cfg = L.dataclass_replace(cfg, vqvae=vc, vqvae_train=tc, ablation=ablation)
     if not cfg.ablation.vqvae:
         raise MidgetError("ablation vqvae=False: there is no VQ-VAE to train (stage 2 runs without one)")
@@ -184,17 +184,15 @@ def train_vqvae(preset_name: str, data: str, out, steps: int | None = None, batc
                 ablation: AblationConfig | None = None, compile_model: bool = False,
                 pose: str | None = None, contact_weight: float | None = None,
                 encoder_lookahead: bool | None = None, timing_weight: float | None = None,
-                time_limit: float | None = None, root_frame: str | None = None,
-                root_weight: float | None = None) -> dict:
+                time_limit: float | None = None, root_weight: float | None = None) -> dict:
     """Train (or resume) a VQ-VAE run; returns the last validation metrics and paths.
     `time_limit` (minutes of the loop) makes the step it ends at the last (`L.Deadline`).
     `ablation` (default: all switches on) is stored in vqvae.json for stage 2; `pose` and
     `contact_weight` set the preset's ``vqvae.pose`` and ``vqvae.w_contact``, `encoder_lookahead`
-    its ``vqvae.encoder_lookahead``, `timing_weight` its ``vqvae.w_timing``, `root_frame` its
-    ``vqvae.root_frame``, `root_weight` its ``vqvae.w_root``."""
+    its ``vqvae.encoder_lookahead``, `timing_weight` its ``vqvae.w_timing``, `root_weight` its
+    ``vqvae.w_root``."""
     run = build(preset_name, data, out, steps, batch, device, resume, cache_dir, augment, seed, ablation,
-                compile_model, pose, contact_weight, encoder_lookahead, timing_weight, root_frame,
-                root_weight)
+                compile_model, pose, contact_weight, encoder_lookahead, timing_weight, root_weight)
     try:
         metrics = loop(run, progress, time_limit=time_limit)
         weights = export(run)
